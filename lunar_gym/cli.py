@@ -1,0 +1,176 @@
+"""The ``lunar-gym`` command: the one place that prints and the composition root.
+
+Subcommands
+-----------
+``families list [--json]``
+    One row per family of the shipped catalogue (members, chi range, Jacobi range, fit errors).
+``families build [--family NAME ...] [--mu MU] [--out DIR]``
+    Rebuild the catalogue deterministically (continuation, sampling, fits) with a progress bar. With
+    the default mu it rewrites the shipped data; another mu writes to ``--out`` (default: the cache).
+``orbit FAMILY (--jacobi C | --chi KM | --period TU) [--mu MU] [--json]``
+    Every member matching, each corrected afresh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+import numpy as np
+
+from lunar_gym.orbits import families as fam
+from lunar_gym.system import CR3BPSystem
+
+__all__ = ["main"]
+
+
+def _system(mu: float | None) -> CR3BPSystem:
+    return CR3BPSystem.earth_moon() if mu is None else CR3BPSystem.earth_moon(mu)
+
+
+def _fmt_range(r, fmt="{:,.0f}"):
+    return "-" if r is None else f"{fmt.format(r[0])} .. {fmt.format(r[1])}"
+
+
+def _cmd_families_list(args) -> int:
+    manifest = fam.read_manifest()
+    rows = []
+    for name in fam.family_names():
+        e = manifest["families"].get(name)
+        if e is None:
+            continue
+        rows.append(
+            {
+                "name": name,
+                "members": e["members"],
+                "chi_definition": e["chi_definition"],
+                "chi_range": e["chi_range"],
+                "chi_range_km": e["chi_range_km"],
+                "chi_geometric_range_km": e["chi_geometric_range_km"],
+                "jacobi_range": e["jacobi_range"],
+                "period_range_days": e["period_range_days"],
+                "perilune_range_km": e["perilune_range_km"],
+                "basis": e["fit"]["default"]["basis"],
+                "fit_max_position_km": e["fit_max_position_km"],
+                "fit_max_velocity_mps": e["fit_max_velocity_mps"],
+                "paper_fit_max_position_km": e["fit"]["paper"]["max_position_km"],
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    print(f"catalogue: mu = {manifest['mu']}, {len(rows)} families")
+    head = (f"{'family':<16} {'members':>7}  {'chi (km)':>20}  {'Jacobi':>15}  {'period (days)':>13}"
+            f"  {'perilune (km)':>17}  {'fit max km':>10}  {'fit max m/s':>11}")
+    print(head)
+    for r in rows:
+        print(
+            f"{r['name']:<16} {r['members']:>7}  {_fmt_range(r['chi_range_km']):>20}  "
+            f"{_fmt_range(r['jacobi_range'], '{:.5f}'):>15}  "
+            f"{_fmt_range(r['period_range_days'], '{:.2f}'):>13}  "
+            f"{_fmt_range(r['perilune_range_km']):>17}  {r['fit_max_position_km']:>10.3f}  "
+            f"{r['fit_max_velocity_mps']:>11.5f}"
+        )
+    return 0
+
+
+def _cmd_families_build(args) -> int:
+    system = _system(args.mu)
+    out = args.out
+    if out is None:
+        out = fam.DATA_DIR if args.mu is None else fam._cache_dir(system.mu)
+    names = args.family or None
+    built = fam.build_catalogue(system, names, out_dir=out, progress=not args.quiet)
+    for name, item in built.items():
+        r = item["report"]
+        print(f"{name}: {r['members']} members, fit max {r['fit_max_position_km']:.3f} km / "
+              f"{r['fit_max_velocity_mps']:.5f} m/s (held out)")
+    print(f"written to {out}")
+    return 0
+
+
+def _cmd_orbit(args) -> int:
+    system = _system(args.mu)
+    chi = None if args.chi is None else system.from_km(args.chi)
+    recs = fam.find_members(args.family, jacobi=args.jacobi, chi=chi, period=args.period,
+                            system=system)
+    rows = []
+    for r in recs:
+        rows.append(
+            {
+                "family": args.family,
+                "mu": system.mu,
+                "chi": float(r["coordinate"]),
+                "chi_km": float(system.to_km(r["coordinate"])),
+                "chi_geometric_km": float(system.to_km(r["chi_geometric"])),
+                "state": [float(v) for v in r["state"]],
+                "period": r["period"],
+                "period_days": float(system.to_days(r["period"])),
+                "jacobi": r["jacobi"],
+                "stability_index": float(np.max(np.abs(r["stability"]))),
+                "stability_indices": [float(v) for v in r["stability"]],
+                "perilune_km": float(system.to_km(r["perilune"])),
+                "periodicity_error": r["closure"],
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    for i, r in enumerate(rows):
+        print(f"member {i + 1} of {len(rows)} in {r['family']} (mu = {r['mu']})")
+        print("  state [LU, VU]      " + " ".join(f"{v:+.15f}" for v in r["state"]))
+        print(f"  period              {r['period']:.15f} TU = {r['period_days']:.6f} days")
+        print(f"  Jacobi constant     {r['jacobi']:.15f}")
+        print(f"  chi                 {r['chi_km']:,.3f} km (paper's geometric chi "
+              f"{r['chi_geometric_km']:,.3f} km)")
+        print(f"  stability index     {r['stability_index']:.6g}")
+        print(f"  perilune radius     {r['perilune_km']:,.3f} km")
+        print(f"  periodicity error   {r['periodicity_error']:.2e}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lunar-gym", description=__doc__.split("\n")[0])
+    p.add_argument("-v", "--verbose", action="store_true", help="log progress at INFO level")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    f = sub.add_parser("families", help="the family catalogue")
+    fsub = f.add_subparsers(dest="action", required=True)
+    fl = fsub.add_parser("list", help="one row per family")
+    fl.add_argument("--json", action="store_true", help="print JSON (one object per family)")
+    fl.set_defaults(func=_cmd_families_list)
+    fb = fsub.add_parser("build", help="rebuild the catalogue (continuation, sampling, fits)")
+    fb.add_argument("--family", action="append", choices=fam.family_names(), metavar="NAME",
+                    help="family to build (repeatable; default all)")
+    fb.add_argument("--mu", type=float, default=None, help="mass parameter (default 0.01215)")
+    fb.add_argument("--out", default=None, help="output folder (default: the shipped data)")
+    fb.add_argument("--quiet", action="store_true", help="no progress bar")
+    fb.set_defaults(func=_cmd_families_build)
+
+    o = sub.add_parser("orbit", help="members of a family with a given Jacobi constant, chi or period")
+    o.add_argument("family", metavar="FAMILY", help=f"one of {', '.join(fam.family_names())}")
+    g = o.add_mutually_exclusive_group(required=True)
+    g.add_argument("--jacobi", type=float, help="Jacobi constant (nondimensional)")
+    g.add_argument("--chi", type=float, help="family coordinate chi, km (see `families list`)")
+    g.add_argument("--period", type=float, help="period, TU")
+    o.add_argument("--mu", type=float, default=None, help="mass parameter (default 0.01215)")
+    o.add_argument("--json", action="store_true", help="print JSON (one object per member)")
+    o.set_defaults(func=_cmd_orbit)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"lunar-gym: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,558 @@
+"""CR3BP equations of motion, their Jacobian, the Jacobi constant, libration points and flows.
+
+All quantities are nondimensional (LU, TU, VU; rotating frame centred at the barycentre, Earth at
+(-mu, 0, 0), Moon at (1 - mu, 0, 0)). A state is ``[x, y, z, vx, vy, vz]``.
+
+One source for each equation
+----------------------------
+:func:`cr3bp_acceleration` and :func:`cr3bp_potential_hessian` are written in plain arithmetic on
+scalars. Numba compiles them into the numeric kernels (fixed-step RK4 for states and STMs, scalar
+and batched) and the very same Python functions, called on CasADi symbols, build the symbolic model
+(:func:`casadi_eom`, :func:`casadi_rk4`). A test holds the two equal.
+
+Two propagators
+---------------
+* :func:`propagate` -- high accuracy, for orbit design: heyoka's Taylor integrator (tolerance 1e-16)
+  with the variational equations for the state-transition matrix. mu is a runtime parameter, so one
+  compiled integrator serves every mass ratio; heyoka caches the compiled code on disk.
+* :func:`rk4_flow`, :func:`rk4_flow_stm`, :func:`rk4_flow_batch` -- fixed-step RK4 with ``n_steps``
+  substeps per interval, shared by the environment's truth model, the EKF and the NMPC's model. The STM
+  returned is the exact Jacobian of the discrete RK4 map (internal differentiation), not an
+  approximation of the continuous one. An optional acceleration held constant over each substep
+  (``accel``, shape ``(n_steps, 3)``) models disturbances.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import threading
+
+import numba
+import numpy as np
+
+__all__ = [
+    "cr3bp_acceleration",
+    "cr3bp_potential_hessian",
+    "eom",
+    "jacobian",
+    "jacobi_constant",
+    "libration_points",
+    "propagate",
+    "rk4_flow",
+    "rk4_flow_stm",
+    "rk4_flow_batch",
+    "rk4_flow_stm_batch",
+    "casadi_eom",
+    "casadi_rk4",
+    "check_mu",
+    "check_states",
+]
+
+
+# --------------------------------------------------------------------------------------- validation
+def check_mu(mu) -> float:
+    """Return mu as a float, or raise ``ValueError`` unless it is finite and in (0, 0.5)."""
+    try:
+        value = float(mu)
+    except (TypeError, ValueError):
+        raise ValueError(f"mu must be a number in (0, 0.5), got {mu!r}") from None
+    if not (math.isfinite(value) and 0.0 < value < 0.5):
+        raise ValueError(f"mu must be a finite number in (0, 0.5), got {mu!r}")
+    return value
+
+
+def check_states(states, name: str = "state") -> np.ndarray:
+    """Return ``states`` as a float64 array of shape (..., 6), or raise ``ValueError``."""
+    arr = np.asarray(states, dtype=np.float64)
+    if arr.ndim == 0 or arr.shape[-1] != 6:
+        raise ValueError(f"{name} must have shape (6,) or (n, 6), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr.reshape(-1, 6)).all(axis=1)).ravel()[:5]
+        raise ValueError(f"{name} must be finite; non-finite entries in row(s) {bad.tolist()}")
+    return arr
+
+
+# ------------------------------------------------------------------- the equations (one source each)
+def cr3bp_acceleration(x, y, z, vx, vy, vz, mu):
+    """Acceleration of the CR3BP in the rotating frame, as plain arithmetic.
+
+    Works on floats (compiled by numba) and on CasADi symbols alike.
+    """
+    m1 = 1.0 - mu
+    dx1 = x + mu
+    dx2 = x - m1
+    yz2 = y * y + z * z
+    r1s = dx1 * dx1 + yz2
+    r2s = dx2 * dx2 + yz2
+    r1_3 = 1.0 / (r1s * r1s**0.5)
+    r2_3 = 1.0 / (r2s * r2s**0.5)
+    g1 = m1 * r1_3
+    g2 = mu * r2_3
+    ax = 2.0 * vy + x - g1 * dx1 - g2 * dx2
+    ay = -2.0 * vx + y - (g1 + g2) * y
+    az = -(g1 + g2) * z
+    return ax, ay, az
+
+
+def cr3bp_potential_hessian(x, y, z, mu):
+    """Second derivatives of the effective potential: (Uxx, Uyy, Uzz, Uxy, Uxz, Uyz).
+
+    The Jacobian of the equations of motion is [[0, I], [U, 2 Omega]] with Omega = [[0, 1, 0],
+    [-1, 0, 0], [0, 0, 0]]. Plain arithmetic, shared by numba and CasADi.
+    """
+    m1 = 1.0 - mu
+    dx1 = x + mu
+    dx2 = x - m1
+    yz2 = y * y + z * z
+    r1s = dx1 * dx1 + yz2
+    r2s = dx2 * dx2 + yz2
+    i1 = 1.0 / r1s
+    i2 = 1.0 / r2s
+    a1 = m1 * i1 / r1s**0.5
+    a2 = mu * i2 / r2s**0.5
+    b1 = 3.0 * a1 * i1
+    b2 = 3.0 * a2 * i2
+    uxx = 1.0 - a1 - a2 + b1 * dx1 * dx1 + b2 * dx2 * dx2
+    uyy = 1.0 - a1 - a2 + (b1 + b2) * y * y
+    uzz = -a1 - a2 + (b1 + b2) * z * z
+    uxy = (b1 * dx1 + b2 * dx2) * y
+    uxz = (b1 * dx1 + b2 * dx2) * z
+    uyz = (b1 + b2) * y * z
+    return uxx, uyy, uzz, uxy, uxz, uyz
+
+
+_acc = numba.njit(cache=True, inline="always")(cr3bp_acceleration)
+_hess = numba.njit(cache=True, inline="always")(cr3bp_potential_hessian)
+
+
+# -------------------------------------------------------------------------------- numeric kernels
+@numba.njit(cache=True)
+def _eom_batch(states, mu, out):
+    for i in range(states.shape[0]):
+        s = states[i]
+        ax, ay, az = _acc(s[0], s[1], s[2], s[3], s[4], s[5], mu)
+        out[i, 0] = s[3]
+        out[i, 1] = s[4]
+        out[i, 2] = s[5]
+        out[i, 3] = ax
+        out[i, 4] = ay
+        out[i, 5] = az
+
+
+@numba.njit(cache=True)
+def _jacobian_batch(states, mu, out):
+    for i in range(states.shape[0]):
+        s = states[i]
+        uxx, uyy, uzz, uxy, uxz, uyz = _hess(s[0], s[1], s[2], mu)
+        a = out[i]
+        a[:, :] = 0.0
+        a[0, 3] = 1.0
+        a[1, 4] = 1.0
+        a[2, 5] = 1.0
+        a[3, 0] = uxx
+        a[3, 1] = uxy
+        a[3, 2] = uxz
+        a[4, 0] = uxy
+        a[4, 1] = uyy
+        a[4, 2] = uyz
+        a[5, 0] = uxz
+        a[5, 1] = uyz
+        a[5, 2] = uzz
+        a[3, 4] = 2.0
+        a[4, 3] = -2.0
+
+
+@numba.njit(cache=True, inline="always")
+def _deriv(s0, s1, s2, s3, s4, s5, mu, ex, ey, ez):
+    ax, ay, az = _acc(s0, s1, s2, s3, s4, s5, mu)
+    return s3, s4, s5, ax + ex, ay + ey, az + ez
+
+
+@numba.njit(cache=True)
+def _rk4_core(s, h, n, mu, acc, out):
+    """n RK4 steps of size h from s into out (length 6); acc is (n, 3) or (0, 3)."""
+    x0, x1, x2, x3, x4, x5 = s[0], s[1], s[2], s[3], s[4], s[5]
+    use_acc = acc.shape[0] > 0
+    hh = 0.5 * h
+    h6 = h / 6.0
+    for k in range(n):
+        if use_acc:
+            ex, ey, ez = acc[k, 0], acc[k, 1], acc[k, 2]
+        else:
+            ex = ey = ez = 0.0
+        a0, a1, a2, a3, a4, a5 = _deriv(x0, x1, x2, x3, x4, x5, mu, ex, ey, ez)
+        b0, b1, b2, b3, b4, b5 = _deriv(
+            x0 + hh * a0, x1 + hh * a1, x2 + hh * a2, x3 + hh * a3, x4 + hh * a4, x5 + hh * a5,
+            mu, ex, ey, ez,
+        )
+        c0, c1, c2, c3, c4, c5 = _deriv(
+            x0 + hh * b0, x1 + hh * b1, x2 + hh * b2, x3 + hh * b3, x4 + hh * b4, x5 + hh * b5,
+            mu, ex, ey, ez,
+        )
+        d0, d1, d2, d3, d4, d5 = _deriv(
+            x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5,
+            mu, ex, ey, ez,
+        )
+        x0 += h6 * (a0 + 2.0 * (b0 + c0) + d0)
+        x1 += h6 * (a1 + 2.0 * (b1 + c1) + d1)
+        x2 += h6 * (a2 + 2.0 * (b2 + c2) + d2)
+        x3 += h6 * (a3 + 2.0 * (b3 + c3) + d3)
+        x4 += h6 * (a4 + 2.0 * (b4 + c4) + d4)
+        x5 += h6 * (a5 + 2.0 * (b5 + c5) + d5)
+    out[0], out[1], out[2], out[3], out[4], out[5] = x0, x1, x2, x3, x4, x5
+
+
+@numba.njit(cache=True, inline="always")
+def _var_stage(x, phi, mu, ex, ey, ez, dx, dphi):
+    """Derivative of state x (6) and STM phi (6x6) into dx, dphi."""
+    ax, ay, az = _acc(x[0], x[1], x[2], x[3], x[4], x[5], mu)
+    dx[0] = x[3]
+    dx[1] = x[4]
+    dx[2] = x[5]
+    dx[3] = ax + ex
+    dx[4] = ay + ey
+    dx[5] = az + ez
+    uxx, uyy, uzz, uxy, uxz, uyz = _hess(x[0], x[1], x[2], mu)
+    for j in range(6):
+        p0, p1, p2, p3, p4, p5 = phi[0, j], phi[1, j], phi[2, j], phi[3, j], phi[4, j], phi[5, j]
+        dphi[0, j] = p3
+        dphi[1, j] = p4
+        dphi[2, j] = p5
+        dphi[3, j] = uxx * p0 + uxy * p1 + uxz * p2 + 2.0 * p4
+        dphi[4, j] = uxy * p0 + uyy * p1 + uyz * p2 - 2.0 * p3
+        dphi[5, j] = uxz * p0 + uyz * p1 + uzz * p2
+
+
+@numba.njit(cache=True, inline="always")
+def _axpy_stage(x, phi, c, kx, kp, xt, pt):
+    """xt = x + c kx, pt = phi + c kp, without temporaries."""
+    for i in range(6):
+        xt[i] = x[i] + c * kx[i]
+        for j in range(6):
+            pt[i, j] = phi[i, j] + c * kp[i, j]
+
+
+@numba.njit(cache=True)
+def _rk4_stm_core(s, h, n, mu, acc, out_x, out_phi):
+    """n RK4 steps of state and STM; the STM is the exact Jacobian of the discrete map."""
+    x = s.copy()
+    phi = np.eye(6)
+    xt = np.empty(6)
+    pt = np.empty((6, 6))
+    k1x = np.empty(6)
+    k2x = np.empty(6)
+    k3x = np.empty(6)
+    k4x = np.empty(6)
+    k1p = np.empty((6, 6))
+    k2p = np.empty((6, 6))
+    k3p = np.empty((6, 6))
+    k4p = np.empty((6, 6))
+    use_acc = acc.shape[0] > 0
+    hh = 0.5 * h
+    h6 = h / 6.0
+    for k in range(n):
+        if use_acc:
+            ex, ey, ez = acc[k, 0], acc[k, 1], acc[k, 2]
+        else:
+            ex = ey = ez = 0.0
+        _var_stage(x, phi, mu, ex, ey, ez, k1x, k1p)
+        _axpy_stage(x, phi, hh, k1x, k1p, xt, pt)
+        _var_stage(xt, pt, mu, ex, ey, ez, k2x, k2p)
+        _axpy_stage(x, phi, hh, k2x, k2p, xt, pt)
+        _var_stage(xt, pt, mu, ex, ey, ez, k3x, k3p)
+        _axpy_stage(x, phi, h, k3x, k3p, xt, pt)
+        _var_stage(xt, pt, mu, ex, ey, ez, k4x, k4p)
+        for i in range(6):
+            x[i] += h6 * (k1x[i] + 2.0 * (k2x[i] + k3x[i]) + k4x[i])
+            for j in range(6):
+                phi[i, j] += h6 * (k1p[i, j] + 2.0 * (k2p[i, j] + k3p[i, j]) + k4p[i, j])
+    out_x[:] = x
+    out_phi[:, :] = phi
+
+
+@numba.njit(cache=True, parallel=True)
+def _rk4_batch(states, h, n, mu, acc, out):
+    m = states.shape[0]
+    per_state = acc.shape[0] == m and acc.ndim == 3
+    for i in numba.prange(m):
+        if per_state:
+            _rk4_core(states[i], h, n, mu, acc[i], out[i])
+        else:
+            _rk4_core(states[i], h, n, mu, acc[0], out[i])
+
+
+@numba.njit(cache=True, parallel=True)
+def _rk4_stm_batch(states, h, n, mu, acc, out_x, out_phi):
+    m = states.shape[0]
+    per_state = acc.shape[0] == m
+    for i in numba.prange(m):
+        if per_state:
+            _rk4_stm_core(states[i], h, n, mu, acc[i], out_x[i], out_phi[i])
+        else:
+            _rk4_stm_core(states[i], h, n, mu, acc[0], out_x[i], out_phi[i])
+
+
+_NO_ACC = np.zeros((0, 3))
+
+
+def _check_steps(dt, n_steps):
+    if not (isinstance(n_steps, (int, np.integer)) and n_steps >= 1):
+        raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+    dt = float(dt)
+    if not math.isfinite(dt):
+        raise ValueError(f"dt must be finite, got {dt!r}")
+    return dt / int(n_steps), int(n_steps)
+
+
+def _check_accel(accel, n_steps, batch=None):
+    if accel is None:
+        return _NO_ACC if batch is None else _NO_ACC[None]
+    acc = np.ascontiguousarray(accel, dtype=np.float64)
+    want = (n_steps, 3) if batch is None else (batch, n_steps, 3)
+    if acc.shape != want:
+        raise ValueError(f"accel must have shape {want} (one acceleration per substep), got {acc.shape}")
+    if not np.all(np.isfinite(acc)):
+        raise ValueError("accel must be finite")
+    return acc
+
+
+# ----------------------------------------------------------------------------- public numerics
+def eom(states, mu: float) -> np.ndarray:
+    """Time derivative of one state (6,) or many (n, 6), nondimensional."""
+    mu = check_mu(mu)
+    s = check_states(states)
+    flat = np.ascontiguousarray(s.reshape(-1, 6))
+    out = np.empty_like(flat)
+    _eom_batch(flat, mu, out)
+    return out.reshape(s.shape)
+
+
+def jacobian(states, mu: float) -> np.ndarray:
+    """Jacobian d(eom)/d(state): (6, 6) for one state or (n, 6, 6) for many."""
+    mu = check_mu(mu)
+    s = check_states(states)
+    flat = np.ascontiguousarray(s.reshape(-1, 6))
+    out = np.empty((flat.shape[0], 6, 6))
+    _jacobian_batch(flat, mu, out)
+    return out.reshape(s.shape[:-1] + (6, 6))
+
+
+def jacobi_constant(states, mu: float) -> np.ndarray | float:
+    """Jacobi constant C = 2 U - v^2 with U = (x^2 + y^2) / 2 + (1 - mu) / r1 + mu / r2."""
+    mu = check_mu(mu)
+    s = check_states(states)
+    x, y, z = s[..., 0], s[..., 1], s[..., 2]
+    r1 = np.sqrt((x + mu) ** 2 + y**2 + z**2)
+    r2 = np.sqrt((x - 1 + mu) ** 2 + y**2 + z**2)
+    c = x**2 + y**2 + 2 * (1 - mu) / r1 + 2 * mu / r2 - np.sum(s[..., 3:] ** 2, axis=-1)
+    return float(c) if c.ndim == 0 else c
+
+
+def libration_points(mu: float) -> np.ndarray:
+    """The five libration points, shape (5, 3), rows L1..L5, nondimensional.
+
+    The collinear points solve the quintic for the distance gamma to the nearest primary by Newton's
+    method started from Hill's approximation, iterated to machine precision.
+    """
+    mu = check_mu(mu)
+    out = np.zeros((5, 3))
+
+    def solve(f, df, g):
+        for _ in range(100):
+            step = f(g) / df(g)
+            g -= step
+            if abs(step) < 1e-16:
+                break
+        return g
+
+    h = (mu / 3.0) ** (1.0 / 3.0)
+    # L1: between the primaries, gamma from the Moon.
+    g1 = solve(
+        lambda g: (1 - mu) / (1 - g) ** 2 - mu / g**2 - (1 - mu - g),
+        lambda g: 2 * (1 - mu) / (1 - g) ** 3 + 2 * mu / g**3 + 1,
+        h,
+    )
+    # L2: beyond the Moon.
+    g2 = solve(
+        lambda g: (1 - mu) / (1 + g) ** 2 + mu / g**2 - (1 - mu + g),
+        lambda g: -2 * (1 - mu) / (1 + g) ** 3 - 2 * mu / g**3 - 1,
+        h,
+    )
+    # L3: beyond the Earth, gamma from the Earth.
+    g3 = solve(
+        lambda g: (1 - mu) / g**2 + mu / (1 + g) ** 2 - (mu + g),
+        lambda g: -2 * (1 - mu) / g**3 - 2 * mu / (1 + g) ** 3 - 1,
+        1.0 - 7.0 * mu / 12.0,
+    )
+    out[0, 0] = 1 - mu - g1
+    out[1, 0] = 1 - mu + g2
+    out[2, 0] = -mu - g3
+    out[3] = [0.5 - mu, math.sqrt(3) / 2, 0.0]
+    out[4] = [0.5 - mu, -math.sqrt(3) / 2, 0.0]
+    return out
+
+
+def rk4_flow(state, dt: float, n_steps: int, mu: float, accel=None) -> np.ndarray:
+    """Propagate one state (6,) over ``dt`` TU with ``n_steps`` fixed RK4 substeps.
+
+    ``accel``: optional (n_steps, 3) extra acceleration, LU/TU^2, held constant over each substep.
+    """
+    h, n = _check_steps(dt, n_steps)
+    s = check_states(state)
+    if s.shape != (6,):
+        raise ValueError(f"state must have shape (6,), got {s.shape}; use rk4_flow_batch for many")
+    out = np.empty(6)
+    _rk4_core(np.ascontiguousarray(s), h, n, check_mu(mu), _check_accel(accel, n), out)
+    return out
+
+
+def rk4_flow_stm(state, dt: float, n_steps: int, mu: float, accel=None):
+    """Like :func:`rk4_flow`, also returning the 6x6 Jacobian of the discrete RK4 map."""
+    h, n = _check_steps(dt, n_steps)
+    s = check_states(state)
+    if s.shape != (6,):
+        raise ValueError(f"state must have shape (6,), got {s.shape}; use rk4_flow_stm_batch")
+    x = np.empty(6)
+    phi = np.empty((6, 6))
+    _rk4_stm_core(np.ascontiguousarray(s), h, n, check_mu(mu), _check_accel(accel, n), x, phi)
+    return x, phi
+
+
+def rk4_flow_batch(states, dt: float, n_steps: int, mu: float, accel=None) -> np.ndarray:
+    """Propagate many states (m, 6) in parallel; ``accel`` optional (m, n_steps, 3)."""
+    h, n = _check_steps(dt, n_steps)
+    s = np.ascontiguousarray(check_states(states, "states").reshape(-1, 6))
+    out = np.empty_like(s)
+    _rk4_batch(s, h, n, check_mu(mu), _check_accel(accel, n, s.shape[0]), out)
+    return out
+
+
+def rk4_flow_stm_batch(states, dt: float, n_steps: int, mu: float, accel=None):
+    """Propagate many states (m, 6) and their STMs (m, 6, 6) in parallel."""
+    h, n = _check_steps(dt, n_steps)
+    s = np.ascontiguousarray(check_states(states, "states").reshape(-1, 6))
+    x = np.empty_like(s)
+    phi = np.empty((s.shape[0], 6, 6))
+    _rk4_stm_batch(s, h, n, check_mu(mu), _check_accel(accel, n, s.shape[0]), x, phi)
+    return x, phi
+
+
+# ----------------------------------------------------------------------- high-accuracy propagator
+_TAYLOR_TOL = 1e-16
+_lock = threading.Lock()
+
+
+@functools.lru_cache(maxsize=None)
+def _taylor_integrator(with_stm: bool, thread: int):
+    """A heyoka Taylor integrator for the CR3BP (mu = par[0]), optionally with variational eqs."""
+    import heyoka as hy
+
+    x, y, z, vx, vy, vz = hy.make_vars("x", "y", "z", "vx", "vy", "vz")
+    ax, ay, az = cr3bp_acceleration(x, y, z, vx, vy, vz, hy.par[0])
+    sys = [(x, vx), (y, vy), (z, vz), (vx, ax), (vy, ay), (vz, az)]
+    n = 6
+    if with_stm:
+        sys = hy.var_ode_sys(sys, hy.var_args.vars, order=1)
+        n = 42
+    return hy.taylor_adaptive(sys, [0.0] * n, pars=[0.1], tol=_TAYLOR_TOL, compact_mode=False)
+
+
+def _integrator(with_stm: bool):
+    return _taylor_integrator(with_stm, threading.get_ident())
+
+
+def propagate(state, t, mu: float, stm: bool = False, t_eval=None):
+    """High-accuracy propagation (heyoka Taylor integrator, tolerance 1e-16).
+
+    Parameters
+    ----------
+    state : array (6,)
+        Initial state, nondimensional.
+    t : float
+        Final time, TU (may be negative).
+    mu : float
+        Mass parameter.
+    stm : bool
+        Also return the 6x6 state-transition matrix at ``t`` (variational equations).
+    t_eval : array, optional
+        Times (TU, monotone from 0 towards ``t``) at which to return states; then the result is an
+        array (len(t_eval), 6) of states (and (len, 6, 6) STMs with ``stm``).
+
+    Returns
+    -------
+    state at t, or (state, stm), or arrays on ``t_eval``.
+    """
+    mu = check_mu(mu)
+    s = check_states(state)
+    if s.shape != (6,):
+        raise ValueError(f"state must have shape (6,), got {s.shape}")
+    t = float(t)
+    if not math.isfinite(t):
+        raise ValueError(f"t must be finite, got {t!r}")
+    ta = _integrator(stm)
+    ta.time = 0.0
+    ta.pars[0] = mu
+    ta.state[:6] = s
+    if stm:
+        ta.state[6:] = np.eye(6).ravel()
+    if t_eval is None:
+        res = ta.propagate_until(t)
+        _check_outcome(res[0])
+        if stm:
+            return ta.state[:6].copy(), ta.state[6:].reshape(6, 6).copy()
+        return ta.state[:6].copy()
+    grid = np.asarray(t_eval, dtype=np.float64).ravel()
+    if grid.size and not np.all(np.isfinite(grid)):
+        raise ValueError("t_eval must be finite")
+    prepend = grid.size == 0 or grid[0] != 0.0
+    if prepend:  # heyoka's grid must start at the current time
+        grid = np.concatenate([[0.0], grid])
+    res = ta.propagate_grid(grid)
+    _check_outcome(res[0])
+    out = res[-1][1:] if prepend else res[-1]
+    if stm:
+        return out[:, :6].copy(), out[:, 6:].reshape(-1, 6, 6).copy()
+    return out[:, :6].copy()
+
+
+def _check_outcome(outcome) -> None:
+    import heyoka as hy
+
+    if outcome not in (hy.taylor_outcome.time_limit,):
+        raise RuntimeError(f"high-accuracy propagation failed: {outcome} (collision or blow-up?)")
+
+
+# ------------------------------------------------------------------------------- CasADi versions
+def casadi_eom(mu: float):
+    """The CR3BP right-hand side as a CasADi ``Function('cr3bp_eom', [x(6)], [xdot(6)])``."""
+    import casadi as ca
+
+    mu = check_mu(mu)
+    s = ca.SX.sym("x", 6)
+    ax, ay, az = cr3bp_acceleration(s[0], s[1], s[2], s[3], s[4], s[5], mu)
+    return ca.Function("cr3bp_eom", [s], [ca.vertcat(s[3], s[4], s[5], ax, ay, az)], ["x"], ["xdot"])
+
+
+def casadi_rk4(mu: float, dt: float, n_steps: int):
+    """The fixed-step RK4 flow as a CasADi ``Function('cr3bp_rk4', [x(6), dv(3)], [x+(6)])``.
+
+    The impulse ``dv`` (VU) is added to the velocity at the start of the interval, then ``n_steps``
+    RK4 substeps cover ``dt`` TU -- the same discretisation as :func:`rk4_flow`. The substep loop is
+    kept as a CasADi loop (``mapaccum``), which keeps generated code small.
+    """
+    import casadi as ca
+
+    h, n = _check_steps(dt, n_steps)
+    f = casadi_eom(mu)
+    x = ca.SX.sym("x", 6)
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    step = ca.Function("rk4_step", [x], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    xs = ca.SX.sym("x0", 6)
+    dv = ca.SX.sym("dv", 3)
+    x0 = ca.vertcat(xs[:3], xs[3:] + dv)
+    xf = step.fold(n)(x0) if n > 1 else step(x0)
+    return ca.Function("cr3bp_rk4", [xs, dv], [xf], ["x", "dv"], ["xf"])

@@ -1,0 +1,1 @@
+"""Periodic orbits: differential correction, continuation and the family catalogue."""

@@ -1,0 +1,148 @@
+"""CR3BP equations, libration points and both propagators against independent references."""
+
+import numpy as np
+import pytest
+
+from lunar_gym import CR3BPSystem, dynamics, libration_points
+
+MU = 0.01215
+HALO = np.array([0.8450590919371438, 0, 0.1684738881131981, 0, 0.26415264552069984, 0])
+T_HALO = 2.6322397093876826
+
+
+def test_libration_points_match_jpl(jpl):
+    for key, mu in (("libration_points_x", jpl["mu"]), ("libration_points_x_mu_0.01215", 0.01215)):
+        pts = libration_points(mu)
+        for i in range(3):
+            assert abs(pts[i, 0] - jpl[key][f"L{i + 1}"]) < 1e-13
+        assert np.all(pts[:3, 1:] == 0)
+
+
+@pytest.mark.parametrize("mu", [0.01215, 0.001, 0.3])
+def test_libration_points_are_equilibria(mu):
+    pts = libration_points(mu)
+    states = np.hstack([pts, np.zeros((5, 3))])
+    assert np.abs(dynamics.eom(states, mu)).max() < 1e-13
+    assert np.allclose(pts[3], [0.5 - mu, np.sqrt(3) / 2, 0])
+
+
+def _central(fun, x, h):
+    cols = []
+    for j in range(x.size):
+        e = np.zeros_like(x)
+        e[j] = h
+        cols.append((fun(x + e) - fun(x - e)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+@pytest.mark.parametrize(
+    "state",
+    [HALO, np.array([1.02, 0.01, -0.18, 0.01, -0.1, 0.02]), np.array([0.9, -0.05, 0.02, 0.1, 0.3, -0.1])],
+)
+def test_jacobian_matches_finite_differences(state):
+    jac = dynamics.jacobian(state, MU)
+    fd = _central(lambda x: dynamics.eom(x, MU), state, 1e-6)
+    assert np.abs(jac - fd).max() <= 1e-7 * np.abs(jac).max()
+
+
+def test_rk4_stm_matches_finite_differences():
+    dt, n = T_HALO / 20, 50
+    x, phi = dynamics.rk4_flow_stm(HALO, dt, n, MU)
+    assert np.array_equal(x, dynamics.rk4_flow(HALO, dt, n, MU))
+    fd = _central(lambda s: dynamics.rk4_flow(s, dt, n, MU), HALO, 1e-6)
+    assert np.abs(phi - fd).max() <= 1e-7 * np.abs(phi).max()
+
+
+def test_high_accuracy_stm_matches_finite_differences():
+    t = 0.5 * T_HALO
+    _, phi = dynamics.propagate(HALO, t, MU, stm=True)
+    fd = _central(lambda s: dynamics.propagate(s, t, MU), HALO, 1e-6)
+    assert np.abs(phi - fd).max() <= 1e-7 * np.abs(phi).max()
+
+
+def test_batch_kernels_equal_scalar_ones():
+    rng = np.random.default_rng(1)
+    states = HALO + 1e-3 * rng.standard_normal((7, 6))
+    acc = 1e-3 * rng.standard_normal((7, 10, 3))
+    xb = dynamics.rk4_flow_batch(states, 0.1, 10, MU, accel=acc)
+    xs, phis = dynamics.rk4_flow_stm_batch(states, 0.1, 10, MU, accel=acc)
+    for i in range(7):
+        assert np.array_equal(xb[i], dynamics.rk4_flow(states[i], 0.1, 10, MU, accel=acc[i]))
+        x1, p1 = dynamics.rk4_flow_stm(states[i], 0.1, 10, MU, accel=acc[i])
+        assert np.array_equal(xs[i], x1) and np.array_equal(phis[i], p1)
+
+
+def test_held_acceleration_changes_the_flow_as_expected():
+    # a constant acceleration a over a short interval moves the state by about a t^2 / 2
+    a = np.array([1e-4, -2e-4, 3e-4])
+    dt = 1e-3
+    free = dynamics.rk4_flow(HALO, dt, 4, MU)
+    pushed = dynamics.rk4_flow(HALO, dt, 4, MU, accel=np.tile(a, (4, 1)))
+    assert np.allclose(pushed[:3] - free[:3], 0.5 * a * dt**2, rtol=1e-3)
+    assert np.allclose(pushed[3:] - free[3:], a * dt, rtol=1e-3)
+
+
+def test_rk4_converges_to_the_high_accuracy_flow():
+    ref = dynamics.propagate(HALO, T_HALO, MU)
+    err = [np.linalg.norm(dynamics.rk4_flow(HALO, T_HALO, n, MU) - ref) for n in (500, 1000)]
+    assert err[1] < err[0] / 12  # fourth order: 16x per halving, allow margin
+
+
+def test_casadi_model_equals_numeric_kernels():
+    rng = np.random.default_rng(0)
+    f = dynamics.casadi_eom(MU)
+    step = dynamics.casadi_rk4(MU, T_HALO / 20, 10)
+    for _ in range(5):
+        s = HALO + 1e-2 * rng.standard_normal(6)
+        dv = 1e-4 * rng.standard_normal(3)
+        assert np.allclose(np.array(f(s)).ravel(), dynamics.eom(s, MU), rtol=1e-14, atol=1e-15)
+        kicked = s.copy()
+        kicked[3:] += dv
+        want = dynamics.rk4_flow(kicked, T_HALO / 20, 10, MU)
+        got = np.array(step(s, dv)).ravel()
+        assert np.abs(got - want).max() <= 1e-13 * np.abs(want).max()
+
+
+@pytest.mark.parametrize("name", ["L1 northern halo", "L2 southern 9:2 NRHO", "L2 southern halo"])
+def test_jacobi_conserved_over_ten_periods(jpl, name):
+    orbit = next(o for o in jpl["orbits"] if o["name"] == name)
+    s0, period = np.array(orbit["state"]), orbit["period"]
+    t = np.linspace(0, 10 * period, 401)
+    xs = dynamics.propagate(s0, 10 * period, jpl["mu"], t_eval=t)
+    c = dynamics.jacobi_constant(xs, jpl["mu"])
+    assert np.abs(c - c[0]).max() < 1e-11
+    assert abs(dynamics.jacobi_constant(s0, jpl["mu"]) - orbit["jacobi"]) < 1e-9
+
+
+def test_jpl_orbits_close_with_high_accuracy_propagator(jpl):
+    for orbit in jpl["orbits"]:
+        s0 = np.array(orbit["state"])
+        err = np.linalg.norm(dynamics.propagate(s0, orbit["period"], jpl["mu"]) - s0)
+        assert err < max(10 * orbit["closure"], 1e-11), orbit["name"]
+
+
+def test_bad_input_is_rejected_with_clear_messages():
+    with pytest.raises(ValueError, match="mu"):
+        dynamics.eom(HALO, 0.7)
+    with pytest.raises(ValueError, match="mu"):
+        CR3BPSystem(mu=float("nan"))
+    with pytest.raises(ValueError, match="finite"):
+        dynamics.rk4_flow(np.array([np.nan, 0, 0, 0, 0, 0]), 0.1, 10, MU)
+    with pytest.raises(ValueError, match="shape"):
+        dynamics.eom(np.zeros(5), MU)
+    with pytest.raises(ValueError, match="n_steps"):
+        dynamics.rk4_flow(HALO, 0.1, 0, MU)
+    with pytest.raises(ValueError, match="accel"):
+        dynamics.rk4_flow(HALO, 0.1, 3, MU, accel=np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="t must be finite"):
+        dynamics.propagate(HALO, np.inf, MU)
+
+
+def test_system_units():
+    em = CR3BPSystem.earth_moon()
+    assert em.mu == 0.01215
+    assert abs(em.to_days(2 * np.pi) - 27.32) < 0.05  # one sidereal month
+    assert abs(em.velocity_unit_kms - 1.0245) < 1e-3
+    jpl = CR3BPSystem.jpl()
+    assert jpl.mu == 1.215058560962404e-2 and jpl.length_unit_km == pytest.approx(389703.264829278)
+    assert em.from_km(em.to_km(0.3)) == pytest.approx(0.3)

@@ -62,8 +62,10 @@ def _cmd_families_list(args) -> int:
         print(json.dumps(rows, indent=1))
         return 0
     print(f"catalogue: mu = {manifest['mu']}, {len(rows)} families")
-    head = (f"{'family':<16} {'members':>7}  {'chi (km)':>20}  {'Jacobi':>15}  {'period (days)':>13}"
-            f"  {'perilune (km)':>17}  {'fit max km':>10}  {'fit max m/s':>11}")
+    head = (
+        f"{'family':<16} {'members':>7}  {'chi (km)':>20}  {'Jacobi':>15}  {'period (days)':>13}"
+        f"  {'perilune (km)':>17}  {'fit max km':>10}  {'fit max m/s':>11}"
+    )
     print(head)
     for r in rows:
         print(
@@ -82,11 +84,13 @@ def _cmd_families_build(args) -> int:
     if out is None:
         out = fam.DATA_DIR if args.mu is None else fam._cache_dir(system.mu)
     names = args.family or None
-    built = fam.build_catalogue(system, names, out_dir=out, progress=not args.quiet)
+    built = fam.build_catalogue(system, names, out_dir=out, progress=False if args.quiet else None)
     for name, item in built.items():
         r = item["report"]
-        print(f"{name}: {r['members']} members, fit max {r['fit_max_position_km']:.3f} km / "
-              f"{r['fit_max_velocity_mps']:.5f} m/s (held out)")
+        print(
+            f"{name}: {r['members']} members, fit max {r['fit_max_position_km']:.3f} km / "
+            f"{r['fit_max_velocity_mps']:.5f} m/s (held out)"
+        )
     print(f"written to {out}")
     return 0
 
@@ -94,8 +98,9 @@ def _cmd_families_build(args) -> int:
 def _cmd_orbit(args) -> int:
     system = _system(args.mu)
     chi = None if args.chi is None else system.from_km(args.chi)
-    recs = fam.find_members(args.family, jacobi=args.jacobi, chi=chi, period=args.period,
-                            system=system)
+    recs = fam.find_members(
+        args.family, jacobi=args.jacobi, chi=chi, period=args.period, system=system
+    )
     rows = []
     for r in recs:
         rows.append(
@@ -123,8 +128,10 @@ def _cmd_orbit(args) -> int:
         print("  state [LU, VU]      " + " ".join(f"{v:+.15f}" for v in r["state"]))
         print(f"  period              {r['period']:.15f} TU = {r['period_days']:.6f} days")
         print(f"  Jacobi constant     {r['jacobi']:.15f}")
-        print(f"  chi                 {r['chi_km']:,.3f} km (paper's geometric chi "
-              f"{r['chi_geometric_km']:,.3f} km)")
+        print(
+            f"  chi                 {r['chi_km']:,.3f} km (paper's geometric chi "
+            f"{r['chi_geometric_km']:,.3f} km)"
+        )
         print(f"  stability index     {r['stability_index']:.6g}")
         print(f"  perilune radius     {r['perilune_km']:,.3f} km")
         print(f"  periodicity error   {r['periodicity_error']:.2e}")
@@ -142,14 +149,23 @@ def _parser() -> argparse.ArgumentParser:
     fl.add_argument("--json", action="store_true", help="print JSON (one object per family)")
     fl.set_defaults(func=_cmd_families_list)
     fb = fsub.add_parser("build", help="rebuild the catalogue (continuation, sampling, fits)")
-    fb.add_argument("--family", action="append", choices=fam.family_names(), metavar="NAME",
-                    help="family to build (repeatable; default all)")
+    fb.add_argument(
+        "--family",
+        action="append",
+        choices=fam.family_names(),
+        metavar="NAME",
+        help="family to build (repeatable; default all)",
+    )
     fb.add_argument("--mu", type=float, default=None, help="mass parameter (default 0.01215)")
     fb.add_argument("--out", default=None, help="output folder (default: the shipped data)")
-    fb.add_argument("--quiet", action="store_true", help="no progress bar")
+    fb.add_argument(
+        "--quiet", action="store_true", help="no progress bar (default: shown on a terminal)"
+    )
     fb.set_defaults(func=_cmd_families_build)
 
-    o = sub.add_parser("orbit", help="members of a family with a given Jacobi constant, chi or period")
+    o = sub.add_parser(
+        "orbit", help="members of a family with a given Jacobi constant, chi or period"
+    )
     o.add_argument("family", metavar="FAMILY", help=f"one of {', '.join(fam.family_names())}")
     g = o.add_mutually_exclusive_group(required=True)
     g.add_argument("--jacobi", type=float, help="Jacobi constant (nondimensional)")
@@ -163,8 +179,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError) as exc:

@@ -183,16 +183,40 @@ def _rk4_core(s, h, n, mu, acc, out):
             ex = ey = ez = 0.0
         a0, a1, a2, a3, a4, a5 = _deriv(x0, x1, x2, x3, x4, x5, mu, ex, ey, ez)
         b0, b1, b2, b3, b4, b5 = _deriv(
-            x0 + hh * a0, x1 + hh * a1, x2 + hh * a2, x3 + hh * a3, x4 + hh * a4, x5 + hh * a5,
-            mu, ex, ey, ez,
+            x0 + hh * a0,
+            x1 + hh * a1,
+            x2 + hh * a2,
+            x3 + hh * a3,
+            x4 + hh * a4,
+            x5 + hh * a5,
+            mu,
+            ex,
+            ey,
+            ez,
         )
         c0, c1, c2, c3, c4, c5 = _deriv(
-            x0 + hh * b0, x1 + hh * b1, x2 + hh * b2, x3 + hh * b3, x4 + hh * b4, x5 + hh * b5,
-            mu, ex, ey, ez,
+            x0 + hh * b0,
+            x1 + hh * b1,
+            x2 + hh * b2,
+            x3 + hh * b3,
+            x4 + hh * b4,
+            x5 + hh * b5,
+            mu,
+            ex,
+            ey,
+            ez,
         )
         d0, d1, d2, d3, d4, d5 = _deriv(
-            x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5,
-            mu, ex, ey, ez,
+            x0 + h * c0,
+            x1 + h * c1,
+            x2 + h * c2,
+            x3 + h * c3,
+            x4 + h * c4,
+            x5 + h * c5,
+            mu,
+            ex,
+            ey,
+            ez,
         )
         x0 += h6 * (a0 + 2.0 * (b0 + c0) + d0)
         x1 += h6 * (a1 + 2.0 * (b1 + c1) + d1)
@@ -311,7 +335,9 @@ def _check_accel(accel, n_steps, batch=None):
     acc = np.ascontiguousarray(accel, dtype=np.float64)
     want = (n_steps, 3) if batch is None else (batch, n_steps, 3)
     if acc.shape != want:
-        raise ValueError(f"accel must have shape {want} (one acceleration per substep), got {acc.shape}")
+        raise ValueError(
+            f"accel must have shape {want} (one acceleration per substep), got {acc.shape}"
+        )
     if not np.all(np.isfinite(acc)):
         raise ValueError("accel must be finite")
     return acc
@@ -443,7 +469,7 @@ _TAYLOR_TOL = 1e-16
 _lock = threading.Lock()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _taylor_integrator(with_stm: bool, thread: int):
     """A heyoka Taylor integrator for the CR3BP (mu = par[0]), optionally with variational eqs."""
     import heyoka as hy
@@ -531,7 +557,9 @@ def casadi_eom(mu: float):
     mu = check_mu(mu)
     s = ca.SX.sym("x", 6)
     ax, ay, az = cr3bp_acceleration(s[0], s[1], s[2], s[3], s[4], s[5], mu)
-    return ca.Function("cr3bp_eom", [s], [ca.vertcat(s[3], s[4], s[5], ax, ay, az)], ["x"], ["xdot"])
+    return ca.Function(
+        "cr3bp_eom", [s], [ca.vertcat(s[3], s[4], s[5], ax, ay, az)], ["x"], ["xdot"]
+    )
 
 
 def casadi_rk4(mu: float, dt: float, n_steps: int):

@@ -83,7 +83,9 @@ class CR3BPSystem:
     @classmethod
     def jpl(cls) -> CR3BPSystem:
         """The Earth-Moon system of the JPL periodic-orbit catalogue (mu = 1.215058560962404e-2)."""
-        return cls(mu=JPL_MU, length_unit_km=_JPL_LU_KM, time_unit_s=_JPL_TU_S, name="earth-moon-jpl")
+        return cls(
+            mu=JPL_MU, length_unit_km=_JPL_LU_KM, time_unit_s=_JPL_TU_S, name="earth-moon-jpl"
+        )
 
     # ---------------------------------------------------------- derived units
     @property
@@ -113,11 +115,15 @@ class CR3BPSystem:
     # ------------------------------------------------------------ conversions
     def to_km(self, lu):
         """Length in LU to km."""
-        return np.asarray(lu) * self.length_unit_km if np.ndim(lu) else float(lu) * self.length_unit_km
+        return (
+            np.asarray(lu) * self.length_unit_km if np.ndim(lu) else float(lu) * self.length_unit_km
+        )
 
     def from_km(self, km):
         """Length in km to LU."""
-        return np.asarray(km) / self.length_unit_km if np.ndim(km) else float(km) / self.length_unit_km
+        return (
+            np.asarray(km) / self.length_unit_km if np.ndim(km) else float(km) / self.length_unit_km
+        )
 
     def to_mps(self, vu):
         """Velocity in VU to m/s."""
@@ -131,11 +137,17 @@ class CR3BPSystem:
 
     def to_days(self, tu):
         """Time in TU to days."""
-        return np.asarray(tu) * self.time_unit_days if np.ndim(tu) else float(tu) * self.time_unit_days
+        return (
+            np.asarray(tu) * self.time_unit_days if np.ndim(tu) else float(tu) * self.time_unit_days
+        )
 
     def from_days(self, days):
         """Time in days to TU."""
-        return np.asarray(days) / self.time_unit_days if np.ndim(days) else float(days) / self.time_unit_days
+        return (
+            np.asarray(days) / self.time_unit_days
+            if np.ndim(days)
+            else float(days) / self.time_unit_days
+        )
 
     def to_mps2(self, acc):
         """Acceleration in LU/TU^2 to m/s^2."""

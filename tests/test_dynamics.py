@@ -37,7 +37,11 @@ def _central(fun, x, h):
 
 @pytest.mark.parametrize(
     "state",
-    [HALO, np.array([1.02, 0.01, -0.18, 0.01, -0.1, 0.02]), np.array([0.9, -0.05, 0.02, 0.1, 0.3, -0.1])],
+    [
+        HALO,
+        np.array([1.02, 0.01, -0.18, 0.01, -0.1, 0.02]),
+        np.array([0.9, -0.05, 0.02, 0.1, 0.3, -0.1]),
+    ],
 )
 def test_jacobian_matches_finite_differences(state):
     jac = dynamics.jacobian(state, MU)

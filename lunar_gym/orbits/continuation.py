@@ -87,8 +87,9 @@ def continue_family(
         accepted = False
         while ds >= ds_min:
             cand = u + ds * t
-            it, ok = 0, False
+            n_iter, ok = 0, False
             for it in range(1, max_iter + 1):
+                n_iter = it
                 try:
                     g, jac = fun(cand)
                 except RuntimeError:
@@ -125,6 +126,6 @@ def continue_family(
         steps.append(ds)
         if progress is not None:
             progress(len(points))
-        if it < grow_below:
+        if n_iter < grow_below:
             ds = min(ds * 1.5, ds_max)
     return ContinuationResult(np.array(points), np.array(tangents), reason, steps)

@@ -7,10 +7,11 @@ Names are ``<point>_<kind>[_<branch>]``. Every family is computed with the high-
 conditions (:mod:`lunar_gym.orbits.correction`):
 
 * ``L1_lyapunov``, ``L2_lyapunov``: from the linearised orbit of amplitude 1,500 km about the point,
-  out to the member whose perilune altitude falls to 5,000 km or whose period reaches 4.4 TU
-  (19.1 days), whichever comes first (the period cap does, at both points). Past 4.4 TU the orbits
-  are so sensitive that their float64 initial state cannot close to 1e-11 after one period: a member
-  of period 5.6 TU measured 3.7e-11 even propagated in extended precision.
+  out to the member whose perilune altitude falls to 5,000 km, whose period reaches 4.4 TU (19.1
+  days) or whose periodicity error exceeds 5e-12 (``LYAPUNOV_CLOSURE_LIMIT``), whichever comes
+  first; the last two do, at both points. Large Lyapunov orbits are so sensitive that a float64
+  initial state cannot close to 1e-11 after one period: a member of period 5.6 TU measured 3.7e-11
+  even propagated in extended precision.
 * ``L1_halo_*``, ``L2_halo_*``: from the member whose apex distance chi is ``halo_start_km`` (close to
   the bifurcation with the Lyapunov family, where the YZ-plane angle nu stays well conditioned; see
   :mod:`lunar_gym.family_model`) to the HO/NRHO boundary.
@@ -20,7 +21,7 @@ conditions (:mod:`lunar_gym.orbits.correction`):
 The HO/NRHO boundary is the onset of linear stability: the first member, moving from the Lyapunov
 bifurcation towards the Moon, whose monodromy matrix has all eigenvalues on the unit circle
 (largest stability index 1). It falls at a perilune radius of about 17,000 km at L2 (Zimovan, Howell &
-Davis (2017) find the L2 NRHOs' bounded-stability region to end near 17,350 km) and about 16,900 km
+Davis (2017) find the L2 NRHOs' bounded-stability region to end near 17,350 km) and about 19,100 km
 at L1. It is located where that index equals 1 + 1e-9 by regula falsi along the family.
 
 A southern member is the northern one mirrored in z (z, vz negated); the continuation computes the
@@ -78,8 +79,18 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: Branch names of the family model (``FamilyModel.branch``) for the name suffixes.
+BRANCH_WORDS = {"north": "northern", "south": "southern", None: None}
+
 MEMBER_FIELDS = (
-    "state", "period", "jacobi", "stability", "perilune", "chi_geometric", "coordinate", "closure",
+    "state",
+    "period",
+    "jacobi",
+    "stability",
+    "perilune",
+    "chi_geometric",
+    "coordinate",
+    "closure",
 )
 
 
@@ -98,16 +109,18 @@ class FamilySpec:
     branch : str or None
         ``"north"``, ``"south"`` (apex in +z or -z) or None for planar families.
     coordinate : str
-        The family coordinate used as the model's chi: ``"lyapunov_distance"`` (paper: distance from the
-        libration point to the nu = 0 point), ``"apex_distance"`` (paper: distance from the libration
-        point to the highest point), or ``"perilune_radius"`` (NRHOs, where the paper's chi is not
-        monotone; LU from the Moon's centre).
+        The family coordinate used as the model's chi (LU): ``"nu0_distance"`` (the paper's chi for
+        Lyapunov orbits: distance from the libration point to the nu = 0 point), ``"apex_distance"``
+        (the paper's chi for halo orbits: distance from the libration point to the highest point) or
+        ``"perilune_distance"`` (NRHOs, where the paper's chi is not monotone: it peaks within a few
+        km of the 9:2 NRHO; the perilune radius, distance from the Moon's centre, is monotone).
     pieces : int
         Number of sub-manifolds (equal member counts).
     basis, orders : str, tuple
         Default basis of the fit and its orders ((K, M) for ``"tensor"``, (N,) for ``"paper"``).
-    paper_orders : tuple
-        Orders of the paper's MPR basis reported next to the default.
+    paper_orders, paper_pieces : tuple, int
+        Order (N,) and sub-manifold count of the paper's MPR basis, fitted and reported next to the
+        default (selectable for reproducing the paper).
     """
 
     name: str
@@ -119,6 +132,7 @@ class FamilySpec:
     basis: str
     orders: tuple
     paper_orders: tuple
+    paper_pieces: int
 
     @property
     def spatial(self) -> bool:
@@ -131,17 +145,37 @@ class FamilySpec:
 
 
 def _specs() -> dict[str, FamilySpec]:
+    # Orders and sub-manifold counts chosen by held-out accuracy (see the README's table):
+    # Lyapunov orbits are elongated and NRHOs sweep nu fast at perilune, so both need many harmonics.
     out = {}
     for p in (1, 2):
         out[f"L{p}_lyapunov"] = FamilySpec(
-            f"L{p}_lyapunov", p, "lyapunov", None, "lyapunov_distance", 5, "tensor", (48, 6), (24,)
+            f"L{p}_lyapunov", p, "lyapunov", None, "nu0_distance", 8, "tensor", (48, 6), (24,), 5
         )
         for branch in ("north", "south"):
             out[f"L{p}_halo_{branch}"] = FamilySpec(
-                f"L{p}_halo_{branch}", p, "halo", branch, "apex_distance", 5, "tensor", (24, 8), (16,)
+                f"L{p}_halo_{branch}",
+                p,
+                "halo",
+                branch,
+                "apex_distance",
+                8,
+                "tensor",
+                (32, 8),
+                (20,),
+                5,
             )
             out[f"L{p}_nrho_{branch}"] = FamilySpec(
-                f"L{p}_nrho_{branch}", p, "nrho", branch, "perilune_radius", 5, "tensor", (32, 8), (20,)
+                f"L{p}_nrho_{branch}",
+                p,
+                "nrho",
+                branch,
+                "perilune_distance",
+                8,
+                "tensor",
+                (48, 6),
+                (20,),
+                5,
             )
     return out
 
@@ -228,7 +262,7 @@ def member_properties(state, period: float, system: CR3BPSystem, spec: FamilySpe
         chi = abs(s[0] - xl[0])
     else:
         chi = float(np.linalg.norm(s[:3] - xl))
-    coord = {"lyapunov_distance": chi, "apex_distance": chi, "perilune_radius": rp}[spec.coordinate]
+    coord = rp if spec.coordinate == "perilune_distance" else chi
     return {
         "state": s.copy(),
         "period": float(period),
@@ -237,7 +271,10 @@ def member_properties(state, period: float, system: CR3BPSystem, spec: FamilySpe
         "perilune": rp,
         "chi_geometric": chi,
         "coordinate": float(coord),
-        "closure": float(np.linalg.norm(xf - s)),
+        # periodicity error with both Taylor integrators (their step sequences differ)
+        "closure": float(
+            max(np.linalg.norm(xf - s), np.linalg.norm(dynamics.propagate(s, period, mu) - s))
+        ),
     }
 
 
@@ -255,13 +292,15 @@ def continue_lyapunov(
     start_amplitude_km: float = 1_500.0,
     min_altitude_km: float = 5_000.0,
     max_period: float = 4.4,
-    ds_max: float = 4e-3,
+    ds_max: float = 1.5e-3,
     progress: Callable[[int], None] | None = None,
 ) -> np.ndarray:
     """Planar Lyapunov family about L``point``: rows (x0, vy0, tau) at the nu = 0 crossing."""
     mu = system.mu
     prob = SymmetricOrbitProblem(mu, spatial=False)
-    u, _ = newton(prob.residual, lyapunov_guess(mu, point, system.from_km(start_amplitude_km)), fixed=0)
+    u, _ = newton(
+        prob.residual, lyapunov_guess(mu, point, system.from_km(start_amplitude_km)), fixed=0
+    )
     xl = dynamics.libration_points(mu)[point - 1, 0]
     side = 1.0 if xl < 1.0 - mu else -1.0
     r_min = system.from_km(system.secondary_radius_km + min_altitude_km)
@@ -274,8 +313,15 @@ def continue_lyapunov(
         return None
 
     res = continue_family(
-        prob.residual, u, np.array([side, 0.0, 0.0]), ds=1e-3, ds_min=1e-7, ds_max=ds_max,
-        max_members=5000, stop=stop, progress=progress,
+        prob.residual,
+        u,
+        np.array([side, 0.0, 0.0]),
+        ds=1e-3,
+        ds_min=1e-7,
+        ds_max=ds_max,
+        max_members=5000,
+        stop=stop,
+        progress=progress,
     )
     log.info("L%d Lyapunov: %d members, stopped by %s", point, len(res.points), res.reason)
     return res.points
@@ -321,8 +367,15 @@ def continue_halo(
         return None
 
     res = continue_family(
-        prob.residual, u, np.array([0.0, 1.0, 0.0, 0.0]), ds=1e-3, ds_min=1e-8, ds_max=ds_max,
-        max_members=5000, stop=stop, progress=progress,
+        prob.residual,
+        u,
+        np.array([0.0, 1.0, 0.0, 0.0]),
+        ds=1e-3,
+        ds_min=1e-8,
+        ds_max=ds_max,
+        max_members=5000,
+        stop=stop,
+        progress=progress,
     )
     log.info("L%d halo: %d members, stopped by %s", point, len(res.points), res.reason)
     return res.points
@@ -338,8 +391,14 @@ def _corrected_on_plane(prob: SymmetricOrbitProblem, u_pred, t) -> np.ndarray:
     return newton(constrained, u_pred)[0]
 
 
-def solve_along(prob: SymmetricOrbitProblem, ua, ub, h: Callable[[np.ndarray], float],
-                tol: float = 1e-13, max_iter: int = 60) -> np.ndarray:
+def solve_along(
+    prob: SymmetricOrbitProblem,
+    ua,
+    ub,
+    h: Callable[[np.ndarray], float],
+    tol: float = 1e-13,
+    max_iter: int = 60,
+) -> np.ndarray:
     """The converged member between members ``ua`` and ``ub`` where ``h(u)`` = 0.
 
     ``h`` must change sign between them. Members are parameterised by lambda in [0, 1] on the chord
@@ -373,23 +432,37 @@ def solve_along(prob: SymmetricOrbitProblem, ua, ub, h: Callable[[np.ndarray], f
 
 
 def build_members(
-    system: CR3BPSystem, group: str, progress: Callable[[int], None] | None = None
+    system: CR3BPSystem,
+    group: str,
+    lyapunov: np.ndarray | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, list[dict]]:
     """Compute every member of a continuation group, split into its families.
 
-    ``group`` is ``L1_lyapunov``, ``L2_lyapunov``, ``L1_halo`` or ``L2_halo``. Returns a mapping from
-    family name to member records (see :func:`member_properties`), sorted by family coordinate.
+    ``group`` is ``L1_lyapunov``, ``L2_lyapunov``, ``L1_halo`` or ``L2_halo``; ``lyapunov`` the rows of
+    :func:`continue_lyapunov` for the group's point if already computed (the halo family starts at
+    its bifurcation from the Lyapunov family). Returns a mapping from family name to member records
+    (see :func:`member_properties`), sorted by family coordinate.
     """
     point = int(group[1])
     mu = system.mu
-    lyap = continue_lyapunov(system, point, progress=progress)
+    lyap = continue_lyapunov(system, point, progress=progress) if lyapunov is None else lyapunov
     if group.endswith("lyapunov"):
         spec = get_spec(group)
         prob = SymmetricOrbitProblem(mu, spatial=False)
-        recs = [
-            member_properties(prob.state(v), 2 * v[-1], system, spec)
-            for v in (newton(prob.residual, u, fixed=0)[0] for u in lyap)
-        ]
+        recs = []
+        for u in lyap:
+            v = newton(prob.residual, u, fixed=0)[0]
+            rec = member_properties(prob.state(v), 2 * v[-1], system, spec)
+            if rec["closure"] > LYAPUNOV_CLOSURE_LIMIT:
+                log.info(
+                    "L%d Lyapunov family ends at T = %.4f TU: closure %.1e",
+                    point,
+                    rec["period"],
+                    rec["closure"],
+                )
+                break
+            recs.append(rec)
         return {spec.name: sorted(recs, key=lambda r: r["coordinate"])}
 
     raw = continue_halo(system, point, lyap, progress=progress)
@@ -465,6 +538,9 @@ def sample_member(state, period: float, mu: float, nu_fun, n_nu: int = 128, n_gr
 #: basis on held-out members: starting the L2 halo family at chi = 14,500 km gives 11 km errors,
 #: 20,000 km gives 0.44 km; at L1, 10,200 km gives 1.9 km and 15,000 km 0.06 km.
 HALO_START_KM = {1: 15_000.0, 2: 20_000.0}
+#: The Lyapunov families end at the first member whose periodicity error exceeds this (their
+#: sensitivity grows with size until a float64 initial state no longer closes to 1e-11).
+LYAPUNOV_CLOSURE_LIMIT = 5e-12
 #: Fit samples per member (uniform in nu) and the training / held-out split (every other member).
 SAMPLES_PER_MEMBER = 128
 FORMAT_VERSION = 1
@@ -474,7 +550,8 @@ def _nu_fun(spec: FamilySpec, mu: float):
     from lunar_gym.family_model import nu_angle
 
     xl = dynamics.libration_points(mu)[spec.point - 1, 0]
-    return lambda states: nu_angle(states, spec.kind, xl, spec.branch, moon_x=1.0 - mu)
+    branch = BRANCH_WORDS[spec.branch]
+    return lambda states: nu_angle(states, spec.kind, xl, branch, moon_x=1.0 - mu)
 
 
 def _piece_edges(coord: np.ndarray, pieces: int) -> np.ndarray:
@@ -495,23 +572,21 @@ def fit_family(
     """Fit a :class:`~lunar_gym.family_model.FamilyModel` on the training members.
 
     ``arrays['training']`` marks the members used; sub-manifold edges have equal training-member
-    counts, and each piece is fitted on its members plus one neighbour on each side (so the fit does
-    not extrapolate at its edges). Returns the model.
+    counts (an edge member belongs to both pieces' fits). Returns the model.
     """
     from lunar_gym.family_model import FamilyModel, fit_submanifold
 
     coord = arrays["coordinate"]
     train = np.flatnonzero(arrays["training"])
     edges = _piece_edges(coord[train], pieces)
-    fits = []
-    for j in range(pieces):
-        inside = np.flatnonzero((coord[train] >= edges[j]) & (coord[train] <= edges[j + 1]))
-        sel = train[max(inside[0] - 1, 0) : min(inside[-1] + 2, len(train))]
-        chi = np.concatenate([np.full(len(samples[i][0]), coord[i]) for i in sel])
-        nu = np.concatenate([samples[i][0] for i in sel])
-        states = np.concatenate([samples[i][1] for i in sel])
-        fits.append(fit_submanifold(chi, nu, states, edges[j], edges[j + 1], basis=basis, orders=orders))
-    xl = dynamics.libration_points(system.mu)[spec.point - 1, 0]
+    chi = np.concatenate([np.full(len(samples[i][0]), coord[i]) for i in train])
+    nu = np.concatenate([samples[i][0] for i in train])
+    states = np.concatenate([samples[i][1] for i in train])
+    fits = [
+        fit_submanifold(chi, nu, states, edges[j], edges[j + 1], basis=basis, orders=orders)
+        for j in range(pieces)
+    ]
+    nu0, nu1 = samples[0][0][:2]
     return FamilyModel(
         name=spec.name,
         system=system,
@@ -519,9 +594,10 @@ def fit_family(
         members=arrays,
         chi_definition=spec.coordinate,
         kind=spec.kind,
-        libration_point=spec.point,
-        branch=spec.branch,
-        metadata={"libration_point_x": xl},
+        libration_point=f"L{spec.point}",
+        branch=BRANCH_WORDS[spec.branch],
+        nu_direction=1 if np.angle(np.exp(1j * (nu1 - nu0))) > 0 else -1,
+        metadata={"basis": basis, "orders": list(orders), "pieces": pieces},
     )
 
 
@@ -581,20 +657,44 @@ def build_catalogue(
     out: dict[str, dict] = {}
     disable = None if progress is None else not progress
     with tqdm(total=len(names), desc="families", unit="family", disable=disable) as bar:
+        lyapunov: dict[int, np.ndarray] = {}
         for group in groups:
-            for name, records in build_members(system, group).items():
-                if name not in names:
+            point = int(group[1])
+            if point not in lyapunov:
+                lyapunov[point] = continue_lyapunov(system, point)
+            fitted: dict[str, tuple] = {}
+            for name, records in build_members(system, group, lyapunov[point]).items():
+                if name not in names and twin_family(name) not in names:
                     continue
                 spec = get_spec(name)
                 arrays, samples = _prepare(spec, records, system)
-                model = fit_family(spec, arrays, samples, system, spec.basis, spec.orders, spec.pieces)
-                paper = fit_family(spec, arrays, samples, system, "paper", spec.paper_orders, spec.pieces)
+                twin = fitted.get(twin_family(name))
+                if twin is None:
+                    model = fit_family(
+                        spec, arrays, samples, system, spec.basis, spec.orders, spec.pieces
+                    )
+                    paper = fit_family(
+                        spec, arrays, samples, system, "paper", spec.paper_orders, spec.paper_pieces
+                    )
+                else:  # the mirror image of an already fitted family: mirror its coefficients
+                    model, paper = (_mirrored_model(spec, m, arrays) for m in twin)
+                fitted[name] = (model, paper)
+                if name not in names:
+                    continue
                 report = _report(spec, arrays, system)
                 report["fit"] = {
-                    "default": {"basis": spec.basis, "orders": list(spec.orders),
-                                **held_out_errors(model, arrays, samples, system)},
-                    "paper": {"basis": "paper", "orders": list(spec.paper_orders),
-                              **held_out_errors(paper, arrays, samples, system)},
+                    "default": {
+                        "basis": spec.basis,
+                        "orders": list(spec.orders),
+                        "pieces": spec.pieces,
+                        **held_out_errors(model, arrays, samples, system),
+                    },
+                    "paper": {
+                        "basis": "paper",
+                        "orders": list(spec.paper_orders),
+                        "pieces": spec.paper_pieces,
+                        **held_out_errors(paper, arrays, samples, system),
+                    },
                 }
                 report["fit_max_position_km"] = report["fit"]["default"]["max_position_km"]
                 report["fit_max_velocity_mps"] = report["fit"]["default"]["max_velocity_mps"]
@@ -605,9 +705,43 @@ def build_catalogue(
     return out
 
 
+def twin_family(name: str) -> str | None:
+    """The name of the z-mirrored twin family (north <-> south), or None for planar families."""
+    if name.endswith("_north"):
+        return name[: -len("north")] + "south"
+    if name.endswith("_south"):
+        return name[: -len("south")] + "north"
+    return None
+
+
+def _mirrored_model(spec: FamilySpec, model, arrays: dict[str, np.ndarray]):
+    """The model of the mirrored family: P'(chi, nu) = mirror(P(chi, nu)), exactly.
+
+    nu is defined so that mirrored states share nu (:mod:`lunar_gym.family_model`), hence negating
+    the z and vz coefficients of every piece gives the mirrored family's fit.
+    """
+    from dataclasses import replace
+
+    from lunar_gym.family_model import FamilyModel
+
+    sign = np.array([1.0, 1.0, -1.0, 1.0, 1.0, -1.0])
+    pieces = [replace(p, coefficients=p.coefficients * sign) for p in model.pieces]
+    return FamilyModel(
+        name=spec.name,
+        system=model.system,
+        pieces=pieces,
+        members=arrays,
+        chi_definition=model.chi_definition,
+        kind=model.kind,
+        libration_point=model.libration_point,
+        branch=BRANCH_WORDS[spec.branch],
+        nu_direction=model.nu_direction,
+        metadata=model.metadata,
+    )
+
+
 def _report(spec: FamilySpec, arrays: dict[str, np.ndarray], system: CR3BPSystem) -> dict:
     coord = arrays["coordinate"]
-    km = spec.coordinate != "period"
     return {
         "name": spec.name,
         "kind": spec.kind,
@@ -617,14 +751,20 @@ def _report(spec: FamilySpec, arrays: dict[str, np.ndarray], system: CR3BPSystem
         "training_members": int(arrays["training"].sum()),
         "chi_definition": spec.coordinate,
         "chi_range": [float(coord[0]), float(coord[-1])],
-        "chi_range_km": [float(system.to_km(coord[0])), float(system.to_km(coord[-1]))] if km else None,
-        "chi_geometric_range_km": [float(system.to_km(arrays["chi_geometric"].min())),
-                                   float(system.to_km(arrays["chi_geometric"].max()))],
+        "chi_range_km": [float(system.to_km(coord[0])), float(system.to_km(coord[-1]))],
+        "chi_geometric_range_km": [
+            float(system.to_km(arrays["chi_geometric"].min())),
+            float(system.to_km(arrays["chi_geometric"].max())),
+        ],
         "jacobi_range": [float(arrays["jacobi"].min()), float(arrays["jacobi"].max())],
-        "period_range_days": [float(system.to_days(arrays["period"].min())),
-                              float(system.to_days(arrays["period"].max()))],
-        "perilune_range_km": [float(system.to_km(arrays["perilune"].min())),
-                              float(system.to_km(arrays["perilune"].max()))],
+        "period_range_days": [
+            float(system.to_days(arrays["period"].min())),
+            float(system.to_days(arrays["period"].max())),
+        ],
+        "perilune_range_km": [
+            float(system.to_km(arrays["perilune"].min())),
+            float(system.to_km(arrays["perilune"].max())),
+        ],
         "max_closure": float(arrays["closure"].max()),
         "pieces": spec.pieces,
     }
@@ -645,7 +785,10 @@ def write_catalogue(built: dict[str, dict], system: CR3BPSystem, out_dir) -> Pat
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / MANIFEST
     manifest = json.loads(path.read_text()) if path.exists() else {}
-    if manifest.get("mu") not in (None, system.mu) or manifest.get("format_version") != FORMAT_VERSION:
+    if (
+        manifest.get("mu") not in (None, system.mu)
+        or manifest.get("format_version") != FORMAT_VERSION
+    ):
         manifest = {}
     manifest.update(
         {
@@ -719,10 +862,16 @@ def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
             data_dir = DATA_DIR
         else:
             data_dir = _cache_dir(system.mu)
-            have = (data_dir / MANIFEST).exists() and spec.name in read_manifest(data_dir)["families"]
+            have = (data_dir / MANIFEST).exists() and spec.name in read_manifest(data_dir)[
+                "families"
+            ]
             if not have:
-                log.warning("building family %s for mu = %.17g (not shipped); cached in %s",
-                            spec.name, system.mu, data_dir)
+                log.warning(
+                    "building family %s for mu = %.17g (not shipped); cached in %s",
+                    spec.name,
+                    system.mu,
+                    data_dir,
+                )
                 build_catalogue(system, [spec.name], out_dir=data_dir, progress=False)
     manifest = read_manifest(data_dir)
     if manifest["mu"] != system.mu:
@@ -730,16 +879,21 @@ def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
     entry = manifest["families"].get(spec.name)
     file = Path(data_dir) / f"{spec.name}.npz"
     if entry is None or not file.exists():
-        raise FileNotFoundError(f"data file {file} for family {spec.name} is missing; "
-                                + _rebuild_hint(spec.name))
+        raise FileNotFoundError(
+            f"data file {file} for family {spec.name} is missing; " + _rebuild_hint(spec.name)
+        )
     if _sha256(file) != entry["sha256"]:
-        raise ValueError(f"data file {file} is corrupt (checksum mismatch); " + _rebuild_hint(spec.name))
+        raise ValueError(
+            f"data file {file} is corrupt (checksum mismatch); " + _rebuild_hint(spec.name)
+        )
     try:
         with np.load(file) as data:
             arrays = {k.split("/", 1)[1]: data[k] for k in data.files if k.startswith("model/")}
         return FamilyModel.from_arrays(arrays, system)
     except Exception as exc:  # a file that passes the checksum but does not parse
-        raise ValueError(f"data file {file} cannot be read ({exc}); " + _rebuild_hint(spec.name)) from exc
+        raise ValueError(
+            f"data file {file} cannot be read ({exc}); " + _rebuild_hint(spec.name)
+        ) from exc
 
 
 def _load_members(spec: FamilySpec) -> dict[str, np.ndarray]:
@@ -765,10 +919,12 @@ def find_members(
     order; raises ``ValueError`` when nothing matches, giving the family's range.
     """
     spec = get_spec(name)
-    given = {k: v for k, v in (("jacobi", jacobi), ("chi", chi), ("period", period)) if v is not None}
+    given = {
+        k: v for k, v in (("jacobi", jacobi), ("chi", chi), ("period", period)) if v is not None
+    }
     if len(given) != 1:
         raise ValueError(f"give exactly one of jacobi, chi, period (got {sorted(given) or 'none'})")
-    (key, target), = given.items()
+    ((key, target),) = given.items()
     target = float(target)
     if not np.isfinite(target):
         raise ValueError(f"{key} must be finite, got {target!r}")
@@ -795,9 +951,9 @@ def find_members(
             return dynamics.jacobi_constant(s, system.mu) - target
         if key == "period":
             return 2.0 * u[-1] - target
-        if spec.coordinate == "perilune_radius":
+        if spec.coordinate == "perilune_distance":
             return perilune_radius(s, 2.0 * u[-1], system.mu) - target
-        if spec.coordinate == "lyapunov_distance":
+        if spec.coordinate == "nu0_distance":
             return abs(s[0] - xl[0]) - target
         return float(np.linalg.norm(s[:3] - xl)) - target
 

@@ -1,0 +1,218 @@
+"""Periodic orbits and the shipped catalogue, against the JPL catalogue and first principles."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import lunar_gym
+from lunar_gym import CR3BPSystem, dynamics
+from lunar_gym.cli import main as cli
+from lunar_gym.family_model import nu_angle
+from lunar_gym.orbits import families as fam
+from lunar_gym.orbits.correction import SymmetricOrbitProblem, newton
+
+NAMES = fam.family_names()
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {name: lunar_gym.load_family(name) for name in NAMES}
+
+
+def test_catalogue_lists_every_family():
+    assert lunar_gym.families() == NAMES
+    assert set(NAMES) == {
+        "L1_lyapunov",
+        "L2_lyapunov",
+        "L1_halo_north",
+        "L1_halo_south",
+        "L2_halo_north",
+        "L2_halo_south",
+        "L1_nrho_north",
+        "L1_nrho_south",
+        "L2_nrho_north",
+        "L2_nrho_south",
+    }
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_stored_member_closes(models, name):
+    m = models[name].members
+    mu = models[name].system.mu
+    for s, period in zip(m["state"], m["period"], strict=True):
+        assert np.linalg.norm(dynamics.propagate(s, period, mu) - s) <= 1e-11
+    assert m["closure"].max() <= 1e-11
+    assert np.allclose(dynamics.jacobi_constant(m["state"], mu), m["jacobi"], rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_family_coordinate_and_nu_are_one_to_one(models, name):
+    model = models[name]
+    m, mu = model.members, model.system.mu
+    assert np.all(np.diff(m["coordinate"]) > 0), "family coordinate must increase strictly"
+    spec = fam.get_spec(name)
+    xl = lunar_gym.libration_points(mu)[spec.point - 1, 0]
+    for i in np.linspace(0, len(m["period"]) - 1, 12).round().astype(int):
+        t = np.linspace(0, m["period"][i], 3001)
+        xs = dynamics.propagate(m["state"][i], m["period"][i], mu, t_eval=t)
+        nu = np.unwrap(nu_angle(xs, spec.kind, xl, fam.BRANCH_WORDS[spec.branch], moon_x=1 - mu))
+        d = np.diff(nu)
+        assert np.all(d > 0) or np.all(d < 0), f"nu not monotone on member {i}"
+        assert abs(abs(nu[-1] - nu[0]) - 2 * np.pi) < 1e-9
+
+
+@pytest.mark.parametrize("kind,point", [(k, p) for k in ("halo", "nrho") for p in (1, 2)])
+def test_northern_members_mirror_southern(models, kind, point):
+    n = models[f"L{point}_{kind}_north"].members
+    s = models[f"L{point}_{kind}_south"].members
+    assert np.array_equal(n["state"], fam.mirror(s["state"]))
+    assert np.all(n["state"][:, 2] > 0) and np.all(s["state"][:, 2] < 0)
+
+
+@pytest.mark.parametrize("point", [1, 2])
+def test_halo_nrho_boundary_is_onset_of_stability(models, point):
+    halo = models[f"L{point}_halo_south"].members
+    nrho = models[f"L{point}_nrho_south"].members
+    # the boundary member ends one family and starts the other
+    i_h = np.argmax(halo["perilune"] == halo["perilune"].min())
+    i_n = np.argmax(nrho["perilune"] == nrho["perilune"].max())
+    assert np.allclose(halo["state"][i_h], nrho["state"][i_n], atol=1e-12)
+    assert abs(np.abs(nrho["stability"][i_n]).max() - 1) < 1e-6
+    assert np.abs(halo["stability"]).max(axis=1).min() >= 1 - 1e-6  # HOs are unstable
+    # Zimovan, Howell & Davis (2017) put the L2 boundary near 17,350 km perilune
+    rp_km = models[f"L{point}_nrho_south"].system.to_km(nrho["perilune"][i_n])
+    assert {1: 17_000 < rp_km < 21_000, 2: 16_000 < rp_km < 18_500}[point]
+
+
+def test_nrho_extends_below_2000_km_altitude_and_holds_the_9_2(models):
+    for name in ("L1_nrho_south", "L2_nrho_south"):
+        m = models[name]
+        alt = m.system.to_km(m.members["perilune"].min()) - m.system.secondary_radius_km
+        assert alt <= 2000
+    m = models["L2_nrho_south"]
+    days = m.system.to_days(m.members["period"])
+    rp = m.system.to_km(m.members["perilune"])
+    i = np.argmin(abs(days - 6.5))
+    assert abs(days[i] - 6.5) < 0.05 and 3000 < rp[i] < 3400
+
+
+@pytest.mark.parametrize("name", ["L1_lyapunov", "L2_lyapunov"])
+def test_lyapunov_families_start_small(models, name):
+    m = models[name]
+    assert m.system.to_km(m.members["chi_geometric"].min()) < 2000
+
+
+def _jpl_family(orbit):
+    p = orbit["libration_point"]
+    if orbit["family"] == "lyapunov":
+        return f"L{p}_lyapunov"
+    branch = "north" if orbit["branch"] == "N" else "south"
+    return [f"L{p}_halo_{branch}", f"L{p}_nrho_{branch}"]
+
+
+def test_every_jpl_reference_orbit_is_reproduced_through_the_cli(jpl, capsys):
+    for orbit in jpl["orbits"]:
+        names = _jpl_family(orbit)
+        names = [names] if isinstance(names, str) else names
+        periods = []
+        for name in names:
+            try:
+                code = cli(
+                    [
+                        "orbit",
+                        name,
+                        "--jacobi",
+                        repr(orbit["jacobi"]),
+                        "--mu",
+                        repr(jpl["mu"]),
+                        "--json",
+                    ]
+                )
+            finally:
+                out = capsys.readouterr().out
+            if code == 0:
+                rows = json.loads(out)
+                periods += [r["period"] for r in rows]
+                for r in rows:
+                    assert r["periodicity_error"] < 1e-11
+                    assert abs(r["jacobi"] - orbit["jacobi"]) < 1e-12
+        rel = min(abs(p - orbit["period"]) / orbit["period"] for p in periods)
+        assert rel < 1e-8, (orbit["name"], periods)
+
+
+def test_differential_correction_recovers_jpl_states(jpl):
+    mu = jpl["mu"]
+    for orbit in jpl["orbits"]:
+        s = np.array(orbit["state"])
+        prob = SymmetricOrbitProblem(mu, spatial=abs(s[2]) > 0)
+        u0 = prob.unknowns(s, orbit["period"])
+        u0[-1] *= 1 + 1e-5  # start off the solution
+        u, _ = newton(prob.residual, u0, fixed=0)
+        assert abs(2 * u[-1] - orbit["period"]) / orbit["period"] < 1e-8
+
+
+def test_orbit_cli_text_and_errors(capsys):
+    assert cli(["orbit", "L2_nrho_south", "--period", "1.6"]) == 0
+    out = capsys.readouterr().out
+    assert "period" in out and "days" in out and "perilune radius" in out
+    assert cli(["orbit", "L2_nrho_south", "--period", "9.0"]) == 2
+    err = capsys.readouterr().err
+    assert "spans period" in err
+    assert cli(["orbit", "L2_nrho_south", "--period", "1.6", "--mu", "0.7"]) == 2
+    assert "mu" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli(["orbit", "L2_nrho_south"])
+
+
+def test_families_list_json(capsys):
+    assert cli(["families", "list", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["name"] for r in rows] == NAMES
+    for r in rows:
+        for key in (
+            "members",
+            "chi_range",
+            "jacobi_range",
+            "fit_max_position_km",
+            "fit_max_velocity_mps",
+        ):
+            assert key in r
+        assert r["members"] > 50
+    assert cli(["families", "list"]) == 0
+    assert "L2_nrho_south" in capsys.readouterr().out
+
+
+def test_unknown_family_lists_valid_names():
+    with pytest.raises(ValueError, match="L2_halo_south"):
+        lunar_gym.load_family("L2_halo")
+
+
+def test_missing_and_corrupt_data_name_the_rebuild_command(tmp_path):
+    shutil.copytree(fam.DATA_DIR, tmp_path / "data")
+    f = tmp_path / "data" / "L1_lyapunov.npz"
+    f.write_bytes(f.read_bytes()[:-10] + b"0123456789")
+    with pytest.raises(ValueError, match="lunar-gym families build --family L1_lyapunov"):
+        fam.load_family("L1_lyapunov", data_dir=tmp_path / "data")
+    f.unlink()
+    with pytest.raises(FileNotFoundError, match="lunar-gym families build --family L1_lyapunov"):
+        fam.load_family("L1_lyapunov", data_dir=tmp_path / "data")
+    (tmp_path / "data" / "manifest.json").write_text("{not json")
+    with pytest.raises(ValueError, match="corrupt"):
+        fam.load_family("L1_lyapunov", data_dir=tmp_path / "data")
+
+
+def test_rebuilding_a_family_matches_the_shipped_one(tmp_path, models):
+    built = fam.build_catalogue(
+        CR3BPSystem.earth_moon(), ["L2_lyapunov"], out_dir=tmp_path, progress=False
+    )
+    new = fam.load_family("L2_lyapunov", data_dir=tmp_path)
+    old = models["L2_lyapunov"]
+    assert new.members["state"].shape == old.members["state"].shape
+    assert np.abs(new.members["state"] - old.members["state"]).max() < 1e-11
+    chi = np.linspace(*old.chi_range, 7)
+    nu = np.linspace(-np.pi, np.pi, 7, endpoint=False)
+    assert np.abs(new.evaluate(chi, nu) - old.evaluate(chi, nu)).max() < 1e-9
+    shipped = fam.read_manifest()["families"]["L2_lyapunov"]
+    assert built["L2_lyapunov"]["report"]["members"] == shipped["members"]

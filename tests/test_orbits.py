@@ -216,3 +216,25 @@ def test_rebuilding_a_family_matches_the_shipped_one(tmp_path, models):
     assert np.abs(new.evaluate(chi, nu) - old.evaluate(chi, nu)).max() < 1e-9
     shipped = fam.read_manifest()["families"]["L2_lyapunov"]
     assert built["L2_lyapunov"]["report"]["members"] == shipped["members"]
+
+
+@pytest.mark.parametrize(
+    "name", ["L2_nrho_south", "L1_nrho_north", "L2_halo_south", "L1_halo_north"]
+)
+def test_jacobi_conserved_over_ten_periods_of_stored_members(models, name):
+    m = models[name].members
+    mu = models[name].system.mu
+    # the member closest to the Moon is the hardest for the integrator
+    for i in (int(np.argmin(m["perilune"])), len(m["period"]) // 2):
+        t = np.linspace(0, 10 * m["period"][i], 801)
+        c = dynamics.jacobi_constant(dynamics.propagate(m["state"][i], t[-1], mu, t_eval=t), mu)
+        assert np.abs(c - m["jacobi"][i]).max() < 1e-11
+
+
+def test_models_pickle(models):
+    import pickle
+
+    model = models["L2_halo_south"]
+    clone = pickle.loads(pickle.dumps(model))
+    chi = np.linspace(*model.chi_range, 5)
+    assert np.array_equal(clone.evaluate(chi, 0.3), model.evaluate(chi, 0.3))

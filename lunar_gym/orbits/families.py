@@ -147,36 +147,18 @@ class FamilySpec:
 def _specs() -> dict[str, FamilySpec]:
     # Orders and sub-manifold counts chosen by held-out accuracy (see the README's table):
     # Lyapunov orbits are elongated and NRHOs sweep nu fast at perilune, so both need many harmonics.
+    fits = {  # kind: (coordinate, pieces, basis, orders, paper orders, paper pieces)
+        "lyapunov": ("nu0_distance", 8, "tensor", (48, 6), (24,), 5),
+        "halo": ("apex_distance", 8, "tensor", (32, 8), (20,), 8),
+        "nrho": ("perilune_distance", 8, "tensor", (48, 6), (24,), 8),
+    }
     out = {}
     for p in (1, 2):
-        out[f"L{p}_lyapunov"] = FamilySpec(
-            f"L{p}_lyapunov", p, "lyapunov", None, "nu0_distance", 8, "tensor", (48, 6), (24,), 5
-        )
-        for branch in ("north", "south"):
-            out[f"L{p}_halo_{branch}"] = FamilySpec(
-                f"L{p}_halo_{branch}",
-                p,
-                "halo",
-                branch,
-                "apex_distance",
-                8,
-                "tensor",
-                (32, 8),
-                (20,),
-                5,
-            )
-            out[f"L{p}_nrho_{branch}"] = FamilySpec(
-                f"L{p}_nrho_{branch}",
-                p,
-                "nrho",
-                branch,
-                "perilune_distance",
-                8,
-                "tensor",
-                (48, 6),
-                (20,),
-                5,
-            )
+        out[f"L{p}_lyapunov"] = FamilySpec(f"L{p}_lyapunov", p, "lyapunov", None, *fits["lyapunov"])
+        for kind in ("halo", "nrho"):
+            for branch in ("north", "south"):
+                name = f"L{p}_{kind}_{branch}"
+                out[name] = FamilySpec(name, p, kind, branch, *fits[kind])
     return out
 
 

@@ -1,0 +1,101 @@
+"""The shipped family models against orbits corrected afresh (never used in the fits)."""
+
+import zlib
+
+import numpy as np
+import pytest
+
+import lunar_gym
+from lunar_gym.orbits import families as fam
+
+# the default basis must stay within these on members it was not fitted on
+MAX_POSITION_KM = 1.0
+MAX_VELOCITY_MPS = 0.01
+FAMILIES = [
+    "L1_lyapunov",
+    "L2_lyapunov",
+    "L1_halo_south",
+    "L2_halo_north",
+    "L1_nrho_north",
+    "L2_nrho_south",
+]
+
+
+def _check(model, rec):
+    nu, xs, _ = fam.sample_member(rec["state"], rec["period"], model.system.mu, model.nu_angle, 96)
+    pred = model.evaluate(np.full(nu.shape, rec["coordinate"]), nu)
+    dp = model.system.to_km(np.linalg.norm(pred[:, :3] - xs[:, :3], axis=1)).max()
+    dv = model.system.to_mps(np.linalg.norm(pred[:, 3:] - xs[:, 3:], axis=1)).max()
+    return dp, dv
+
+
+@pytest.mark.parametrize("name", FAMILIES)
+def test_model_matches_freshly_corrected_members(name):
+    model = lunar_gym.load_family(name)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    lo, hi = model.chi_range
+    targets = np.concatenate(
+        [[lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo)], rng.uniform(lo, hi, 4)]
+    )
+    for chi in targets:
+        (rec,) = fam.find_members(name, chi=chi)
+        assert abs(rec["coordinate"] - chi) < 1e-9
+        dp, dv = _check(model, rec)
+        assert dp <= MAX_POSITION_KM and dv <= MAX_VELOCITY_MPS, (chi, dp, dv)
+
+
+def test_model_holds_at_the_9_2_nrho():
+    model = lunar_gym.load_family("L2_nrho_south")
+    days = model.system.to_days(model.members["period"])
+    i = int(np.argmin(abs(days - 6.56)))  # the 9:2 synodic resonance: 29.53 / 4.5 days
+    (rec,) = fam.find_members("L2_nrho_south", period=model.members["period"][i] + 1e-4)
+    dp, dv = _check(model, rec)
+    assert dp <= MAX_POSITION_KM and dv <= MAX_VELOCITY_MPS
+    assert 3000 < model.system.to_km(rec["perilune"]) < 3400
+
+
+@pytest.mark.parametrize("name", FAMILIES)
+def test_manifest_reports_held_out_accuracy_for_both_bases(name):
+    entry = fam.read_manifest()["families"][name]
+    default, paper = entry["fit"]["default"], entry["fit"]["paper"]
+    assert default["max_position_km"] <= MAX_POSITION_KM
+    assert default["max_velocity_mps"] <= MAX_VELOCITY_MPS
+    assert default["held_out_members"] >= 100
+    assert paper["basis"] == "paper" and paper["max_position_km"] > default["max_position_km"]
+    assert entry["chi_definition"] == lunar_gym.load_family(name).chi_definition
+
+
+@pytest.mark.parametrize("name", ["L2_halo_south", "L1_lyapunov", "L2_nrho_north"])
+def test_casadi_model_equals_numpy_on_shipped_models(name):
+    model = lunar_gym.load_family(name)
+    f = model.casadi()
+    rng = np.random.default_rng(3)
+    chi = rng.uniform(*model.chi_range, 20)
+    nu = rng.uniform(-np.pi, np.pi, 20)
+    want = model.evaluate(chi, nu)
+    got = np.array([np.array(f(c, n)).ravel() for c, n in zip(chi, nu, strict=True)])
+    assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
+
+
+@pytest.mark.parametrize("name", ["L2_halo_south", "L1_lyapunov", "L2_nrho_south"])
+def test_projection_recovers_held_out_members(name):
+    model = lunar_gym.load_family(name)
+    m = model.members
+    held = np.flatnonzero(~m["training"])[::40]
+    for i in held:
+        nu, xs, _ = fam.sample_member(
+            m["state"][i], m["period"][i], model.system.mu, model.nu_angle, 16
+        )
+        p = model.project(xs)
+        assert np.all(p.converged)
+        assert model.system.to_km(p.distance).max() < MAX_POSITION_KM
+        span = model.chi_range[1] - model.chi_range[0]
+        assert np.abs(p.chi - m["coordinate"][i]).max() < 1e-3 * span
+        assert np.abs(np.angle(np.exp(1j * (p.nu - nu)))).max() < 1e-3
+
+
+def test_period_model_matches_members():
+    model = lunar_gym.load_family("L2_halo_south")
+    m = model.members
+    held = ~m["training"]
+    assert np.abs(model.period(m["coordinate"][held]) - m["period"][held]).max() < 1e-6

@@ -99,3 +99,14 @@ def test_period_model_matches_members():
     m = model.members
     held = ~m["training"]
     assert np.abs(model.period(m["coordinate"][held]) - m["period"][held]).max() < 1e-6
+
+
+def test_other_mu_builds_and_caches_a_model_matching_jpl(jpl, tmp_path, monkeypatch):
+    monkeypatch.setenv("LUNAR_GYM_CACHE", str(tmp_path))
+    model = lunar_gym.load_family("L2_nrho_south", lunar_gym.CR3BPSystem.jpl())
+    assert model.system.mu == jpl["mu"]
+    assert any(tmp_path.rglob("L2_nrho_south.npz"))
+    orbit = next(o for o in jpl["orbits"] if "9:2" in o["name"])
+    p = model.project(np.array(orbit["state"]))
+    assert model.system.to_km(p.distance) < 0.01  # the JPL 9:2 NRHO lies on the JPL-mu family
+    assert abs(model.period(p.chi) - orbit["period"]) / orbit["period"] < 1e-7

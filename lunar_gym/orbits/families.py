@@ -43,6 +43,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -268,6 +269,19 @@ def _other_crossing(problem: SymmetricOrbitProblem, u) -> np.ndarray:
     return problem.unknowns(xh, 2.0 * u[-1])
 
 
+def _stop_test(prob: SymmetricOrbitProblem, r_min: float, max_period: float = math.inf):
+    """The continuation's stop test: perilune radius below ``r_min`` or period above ``max_period``."""
+
+    def stop(v):
+        if 2.0 * v[-1] > max_period:
+            return "max_period"
+        if perilune_radius(prob.state(v), 2.0 * v[-1], prob.mu, n_grid=256) < r_min:
+            return "perilune_altitude"
+        return None
+
+    return stop
+
+
 def continue_lyapunov(
     system: CR3BPSystem,
     point: int,
@@ -287,12 +301,7 @@ def continue_lyapunov(
     side = 1.0 if xl < 1.0 - mu else -1.0
     r_min = system.from_km(system.secondary_radius_km + min_altitude_km)
 
-    def stop(v):
-        if 2.0 * v[-1] > max_period:
-            return "max_period"
-        if perilune_radius(prob.state(v), 2.0 * v[-1], mu, n_grid=256) < r_min:
-            return "perilune_altitude"
-        return None
+    stop = _stop_test(prob, r_min, max_period)
 
     res = continue_family(
         prob.residual,
@@ -343,10 +352,7 @@ def continue_halo(
     u, _ = newton(prob.residual, np.array([ub[0], 1e-3, ub[1], ub[2]]), fixed=1)
     r_min = system.from_km(system.secondary_radius_km + min_altitude_km)
 
-    def stop(v):
-        if perilune_radius(prob.state(v), 2.0 * v[-1], mu, n_grid=256) < r_min:
-            return "perilune_altitude"
-        return None
+    stop = _stop_test(prob, r_min)
 
     res = continue_family(
         prob.residual,

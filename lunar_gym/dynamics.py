@@ -164,14 +164,40 @@ def _jacobian_batch(states, mu, out):
 
 
 @numba.njit(cache=True, inline="always")
-def _deriv(s0, s1, s2, s3, s4, s5, mu, ex, ey, ez):
+def _sun_acc(x, y, z, sun, t):
+    """Bicircular Sun: direct minus indirect (barycentre) acceleration at time t.
+
+    ``sun`` = (mass m_s in Earth-Moon masses, distance a_s in LU, rate w_s of its direction in the
+    rotating frame, rad/TU, phase at t = 0 of the interval, rad).
+    """
+    th = sun[3] + sun[2] * t
+    xs = sun[1] * math.cos(th)
+    ys = sun[1] * math.sin(th)
+    dx, dy = x - xs, y - ys
+    d2 = dx * dx + dy * dy + z * z
+    g = sun[0] / (d2 * math.sqrt(d2))
+    k = sun[0] / (sun[1] * sun[1] * sun[1])
+    return -g * dx - k * xs, -g * dy - k * ys, -g * z
+
+
+@numba.njit(cache=True, inline="always")
+def _deriv(s0, s1, s2, s3, s4, s5, mu, ex, ey, ez, sun, t):
     ax, ay, az = _acc(s0, s1, s2, s3, s4, s5, mu)
+    if sun is not None:  # pruned at compile time when the Sun is off (sun=None)
+        bx, by, bz = _sun_acc(s0, s1, s2, sun, t)
+        ax += bx
+        ay += by
+        az += bz
     return s3, s4, s5, ax + ex, ay + ey, az + ez
 
 
 @numba.njit(cache=True)
-def _rk4_core(s, h, n, mu, acc, out):
-    """n RK4 steps of size h from s into out (length 6); acc is (n, 3) or (0, 3)."""
+def _rk4_core(s, h, n, mu, acc, sun, out):
+    """n RK4 steps of size h from s into out (length 6).
+
+    acc is (n, 3) or (0, 3): an extra acceleration held over each substep; sun is (4,), see
+    :func:`_sun_acc`, or None.
+    """
     x0, x1, x2, x3, x4, x5 = s[0], s[1], s[2], s[3], s[4], s[5]
     use_acc = acc.shape[0] > 0
     hh = 0.5 * h
@@ -181,43 +207,20 @@ def _rk4_core(s, h, n, mu, acc, out):
             ex, ey, ez = acc[k, 0], acc[k, 1], acc[k, 2]
         else:
             ex = ey = ez = 0.0
-        a0, a1, a2, a3, a4, a5 = _deriv(x0, x1, x2, x3, x4, x5, mu, ex, ey, ez)
+        t = k * h
+        a0, a1, a2, a3, a4, a5 = _deriv(x0, x1, x2, x3, x4, x5, mu, ex, ey, ez, sun, t)
         b0, b1, b2, b3, b4, b5 = _deriv(
-            x0 + hh * a0,
-            x1 + hh * a1,
-            x2 + hh * a2,
-            x3 + hh * a3,
-            x4 + hh * a4,
-            x5 + hh * a5,
-            mu,
-            ex,
-            ey,
-            ez,
-        )
+            x0 + hh * a0, x1 + hh * a1, x2 + hh * a2, x3 + hh * a3, x4 + hh * a4, x5 + hh * a5,
+            mu, ex, ey, ez, sun, t + hh,
+        )  # fmt: skip
         c0, c1, c2, c3, c4, c5 = _deriv(
-            x0 + hh * b0,
-            x1 + hh * b1,
-            x2 + hh * b2,
-            x3 + hh * b3,
-            x4 + hh * b4,
-            x5 + hh * b5,
-            mu,
-            ex,
-            ey,
-            ez,
-        )
+            x0 + hh * b0, x1 + hh * b1, x2 + hh * b2, x3 + hh * b3, x4 + hh * b4, x5 + hh * b5,
+            mu, ex, ey, ez, sun, t + hh,
+        )  # fmt: skip
         d0, d1, d2, d3, d4, d5 = _deriv(
-            x0 + h * c0,
-            x1 + h * c1,
-            x2 + h * c2,
-            x3 + h * c3,
-            x4 + h * c4,
-            x5 + h * c5,
-            mu,
-            ex,
-            ey,
-            ez,
-        )
+            x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5,
+            mu, ex, ey, ez, sun, t + h,
+        )  # fmt: skip
         x0 += h6 * (a0 + 2.0 * (b0 + c0) + d0)
         x1 += h6 * (a1 + 2.0 * (b1 + c1) + d1)
         x2 += h6 * (a2 + 2.0 * (b2 + c2) + d2)
@@ -229,7 +232,11 @@ def _rk4_core(s, h, n, mu, acc, out):
 
 @numba.njit(cache=True, inline="always")
 def _var_stage(x, phi, mu, ex, ey, ez, dx, dphi):
-    """Derivative of state x (6) and STM phi (6x6) into dx, dphi."""
+    """Derivative of state x (6) and sensitivities phi (6 x m) into dx, dphi.
+
+    Columns 0-5 are the STM; columns 6-8, when present, the sensitivity to the held acceleration
+    (forced by its unit input on the velocity rows).
+    """
     ax, ay, az = _acc(x[0], x[1], x[2], x[3], x[4], x[5], mu)
     dx[0] = x[3]
     dx[1] = x[4]
@@ -238,7 +245,7 @@ def _var_stage(x, phi, mu, ex, ey, ez, dx, dphi):
     dx[4] = ay + ey
     dx[5] = az + ez
     uxx, uyy, uzz, uxy, uxz, uyz = _hess(x[0], x[1], x[2], mu)
-    for j in range(6):
+    for j in range(phi.shape[1]):
         p0, p1, p2, p3, p4, p5 = phi[0, j], phi[1, j], phi[2, j], phi[3, j], phi[4, j], phi[5, j]
         dphi[0, j] = p3
         dphi[1, j] = p4
@@ -246,6 +253,8 @@ def _var_stage(x, phi, mu, ex, ey, ez, dx, dphi):
         dphi[3, j] = uxx * p0 + uxy * p1 + uxz * p2 + 2.0 * p4
         dphi[4, j] = uxy * p0 + uyy * p1 + uyz * p2 - 2.0 * p3
         dphi[5, j] = uxz * p0 + uyz * p1 + uzz * p2
+    for j in range(6, phi.shape[1]):
+        dphi[j - 3, j] += 1.0
 
 
 @numba.njit(cache=True, inline="always")
@@ -253,25 +262,29 @@ def _axpy_stage(x, phi, c, kx, kp, xt, pt):
     """xt = x + c kx, pt = phi + c kp, without temporaries."""
     for i in range(6):
         xt[i] = x[i] + c * kx[i]
-        for j in range(6):
+        for j in range(phi.shape[1]):
             pt[i, j] = phi[i, j] + c * kp[i, j]
 
 
 @numba.njit(cache=True)
 def _rk4_stm_core(s, h, n, mu, acc, out_x, out_phi):
-    """n RK4 steps of state and STM; the STM is the exact Jacobian of the discrete map."""
+    """n RK4 steps of state and sensitivities; out_phi is (6, 6) for the STM or (6, 9) for the STM
+    and the sensitivity to the held acceleration. Both are exact Jacobians of the discrete map."""
+    m = out_phi.shape[1]
     x = s.copy()
-    phi = np.eye(6)
+    phi = np.zeros((6, m))
+    for i in range(6):
+        phi[i, i] = 1.0
     xt = np.empty(6)
-    pt = np.empty((6, 6))
+    pt = np.empty((6, m))
     k1x = np.empty(6)
     k2x = np.empty(6)
     k3x = np.empty(6)
     k4x = np.empty(6)
-    k1p = np.empty((6, 6))
-    k2p = np.empty((6, 6))
-    k3p = np.empty((6, 6))
-    k4p = np.empty((6, 6))
+    k1p = np.empty((6, m))
+    k2p = np.empty((6, m))
+    k3p = np.empty((6, m))
+    k4p = np.empty((6, m))
     use_acc = acc.shape[0] > 0
     hh = 0.5 * h
     h6 = h / 6.0
@@ -289,21 +302,24 @@ def _rk4_stm_core(s, h, n, mu, acc, out_x, out_phi):
         _var_stage(xt, pt, mu, ex, ey, ez, k4x, k4p)
         for i in range(6):
             x[i] += h6 * (k1x[i] + 2.0 * (k2x[i] + k3x[i]) + k4x[i])
-            for j in range(6):
+            for j in range(m):
                 phi[i, j] += h6 * (k1p[i, j] + 2.0 * (k2p[i, j] + k3p[i, j]) + k4p[i, j])
     out_x[:] = x
     out_phi[:, :] = phi
 
 
 @numba.njit(cache=True, parallel=True)
-def _rk4_batch(states, h, n, mu, acc, out):
+def _rk4_batch(states, h, n, mu, acc, sun, out):
     m = states.shape[0]
-    per_state = acc.shape[0] == m and acc.ndim == 3
-    for i in numba.prange(m):
-        if per_state:
-            _rk4_core(states[i], h, n, mu, acc[i], out[i])
-        else:
-            _rk4_core(states[i], h, n, mu, acc[0], out[i])
+    per_acc = acc.shape[0] == m
+    if sun is None:
+        for i in numba.prange(m):
+            _rk4_core(states[i], h, n, mu, acc[i] if per_acc else acc[0], None, out[i])
+    else:
+        per_sun = sun.shape[0] == m
+        for i in numba.prange(m):
+            a = acc[i] if per_acc else acc[0]
+            _rk4_core(states[i], h, n, mu, a, sun[i] if per_sun else sun[0], out[i])
 
 
 @numba.njit(cache=True, parallel=True)
@@ -419,48 +435,82 @@ def libration_points(mu: float) -> np.ndarray:
     return out
 
 
-def rk4_flow(state, dt: float, n_steps: int, mu: float, accel=None) -> np.ndarray:
-    """Propagate one state (6,) over ``dt`` TU with ``n_steps`` fixed RK4 substeps.
+def _check_sun(sun, batch=None):
+    """(4,) or (batch, 4) Sun parameters, see :func:`rk4_flow`; None switches the Sun off."""
+    if sun is None:
+        return None
+    arr = np.ascontiguousarray(sun, dtype=np.float64)
+    ok = arr.shape == (4,) if batch is None else arr.shape in ((4,), (batch, 4))
+    if not ok or not np.all(np.isfinite(arr)):
+        want = "(4,)" if batch is None else f"(4,) or ({batch}, 4)"
+        raise ValueError(f"sun must be finite with shape {want}, got {arr.shape}")
+    if arr.ndim == 1 and batch is not None:
+        arr = arr[None]
+    if np.any(arr[..., 0] < 0) or np.any(arr[..., 1] <= 0):
+        raise ValueError("sun mass must be >= 0 and its distance > 0")
+    return arr
 
-    ``accel``: optional (n_steps, 3) extra acceleration, LU/TU^2, held constant over each substep.
-    """
-    h, n = _check_steps(dt, n_steps)
+
+def _one_state(state, name):
     s = check_states(state)
     if s.shape != (6,):
-        raise ValueError(f"state must have shape (6,), got {s.shape}; use rk4_flow_batch for many")
+        raise ValueError(f"state must have shape (6,), got {s.shape}; use {name}_batch for many")
+    return np.ascontiguousarray(s)
+
+
+def rk4_flow(state, dt: float, n_steps: int, mu: float, accel=None, sun=None) -> np.ndarray:
+    """Propagate one state (6,) over ``dt`` TU with ``n_steps`` fixed RK4 substeps.
+
+    Parameters
+    ----------
+    accel : array (n_steps, 3), optional
+        Extra acceleration, LU/TU^2, held constant over each substep.
+    sun : array (4,), optional
+        Bicircular Sun (truth models only): (mass in Earth-Moon masses, distance in LU, rate of its
+        direction in the rotating frame in rad/TU, its angle from +x at the start of the interval).
+    """
+    h, n = _check_steps(dt, n_steps)
     out = np.empty(6)
-    _rk4_core(np.ascontiguousarray(s), h, n, check_mu(mu), _check_accel(accel, n), out)
+    s = _one_state(state, "rk4_flow")
+    _rk4_core(s, h, n, check_mu(mu), _check_accel(accel, n), _check_sun(sun), out)
     return out
 
 
-def rk4_flow_stm(state, dt: float, n_steps: int, mu: float, accel=None):
-    """Like :func:`rk4_flow`, also returning the 6x6 Jacobian of the discrete RK4 map."""
+def rk4_flow_stm(state, dt: float, n_steps: int, mu: float, accel=None, accel_sensitivity=False):
+    """Like :func:`rk4_flow` (no Sun), also returning the Jacobian of the discrete RK4 map.
+
+    Returns (x, stm (6, 6)), or with ``accel_sensitivity`` (x, stm, dx/da (6, 3)): the sensitivity of
+    the final state to a constant acceleration added over the whole interval (e.g. a bias).
+    """
     h, n = _check_steps(dt, n_steps)
-    s = check_states(state)
-    if s.shape != (6,):
-        raise ValueError(f"state must have shape (6,), got {s.shape}; use rk4_flow_stm_batch")
     x = np.empty(6)
-    phi = np.empty((6, 6))
-    _rk4_stm_core(np.ascontiguousarray(s), h, n, check_mu(mu), _check_accel(accel, n), x, phi)
-    return x, phi
+    phi = np.empty((6, 9 if accel_sensitivity else 6))
+    s = _one_state(state, "rk4_flow_stm")
+    _rk4_stm_core(s, h, n, check_mu(mu), _check_accel(accel, n), x, phi)
+    return (x, phi[:, :6].copy(), phi[:, 6:].copy()) if accel_sensitivity else (x, phi)
 
 
-def rk4_flow_batch(states, dt: float, n_steps: int, mu: float, accel=None) -> np.ndarray:
-    """Propagate many states (m, 6) in parallel; ``accel`` optional (m, n_steps, 3)."""
+def rk4_flow_batch(states, dt: float, n_steps: int, mu: float, accel=None, sun=None) -> np.ndarray:
+    """Propagate many states (m, 6) in parallel; ``accel`` (m, n_steps, 3), ``sun`` (4,) or (m, 4)."""
     h, n = _check_steps(dt, n_steps)
     s = np.ascontiguousarray(check_states(states, "states").reshape(-1, 6))
     out = np.empty_like(s)
-    _rk4_batch(s, h, n, check_mu(mu), _check_accel(accel, n, s.shape[0]), out)
+    m = s.shape[0]
+    _rk4_batch(s, h, n, check_mu(mu), _check_accel(accel, n, m), _check_sun(sun, m), out)
     return out
 
 
-def rk4_flow_stm_batch(states, dt: float, n_steps: int, mu: float, accel=None):
-    """Propagate many states (m, 6) and their STMs (m, 6, 6) in parallel."""
+def rk4_flow_stm_batch(
+    states, dt: float, n_steps: int, mu: float, accel=None, accel_sensitivity=False
+):
+    """Propagate many states (m, 6) and their STMs (m, 6, 6) (and dx/da (m, 6, 3)) in parallel."""
     h, n = _check_steps(dt, n_steps)
     s = np.ascontiguousarray(check_states(states, "states").reshape(-1, 6))
     x = np.empty_like(s)
-    phi = np.empty((s.shape[0], 6, 6))
+    phi = np.empty((s.shape[0], 6, 9 if accel_sensitivity else 6))
     _rk4_stm_batch(s, h, n, check_mu(mu), _check_accel(accel, n, s.shape[0]), x, phi)
+    if accel_sensitivity:
+        return x, phi[:, :, :6].copy(), phi[:, :, 6:].copy()
     return x, phi
 
 

@@ -150,3 +150,40 @@ def test_system_units():
     jpl = CR3BPSystem.jpl()
     assert jpl.mu == 1.215058560962404e-2 and jpl.length_unit_km == pytest.approx(389703.264829278)
     assert em.from_km(em.to_km(0.3)) == pytest.approx(0.3)
+
+
+def test_acceleration_sensitivity_matches_finite_differences():
+    dt, n = T_HALO / 20, 50
+    x, phi, sens = dynamics.rk4_flow_stm(HALO, dt, n, MU, accel_sensitivity=True)
+    assert np.array_equal(phi, dynamics.rk4_flow_stm(HALO, dt, n, MU)[1])
+
+    def flow(a):
+        return dynamics.rk4_flow(HALO, dt, n, MU, accel=np.tile(a, (n, 1)))
+
+    fd = _central(flow, np.zeros(3), 1e-5)
+    assert np.abs(sens - fd).max() <= 1e-7 * np.abs(sens).max()
+    xb, phib, sensb = dynamics.rk4_flow_stm_batch(HALO[None], dt, n, MU, accel_sensitivity=True)
+    assert np.array_equal(sensb[0], sens) and np.array_equal(xb[0], x)
+
+
+def test_bicircular_sun_acceleration():
+    # the Sun's tidal acceleration at the Earth-Moon barycentre vanishes; near the Moon it is of
+    # order m_s r / a_s^3 (about 5.6e-3 LU/TU^2 per LU), pointing along the Sun line
+    m_s, a_s, w_s = 328_900.54, 388.811, -0.925195985520347
+    dt = 1e-3
+    for phase in (0.0, 1.0):
+        sun = np.array([m_s, a_s, w_s, phase])
+        rest = np.zeros(6)
+        moved = dynamics.rk4_flow(rest, dt, 2, 0.5 - 1e-9, sun=sun) - dynamics.rk4_flow(
+            rest, dt, 2, 0.5 - 1e-9
+        )
+        assert np.abs(moved).max() < 1e-12
+    s = HALO.copy()
+    free = dynamics.rk4_flow(s, dt, 2, MU)
+    pushed = dynamics.rk4_flow(s, dt, 2, MU, sun=np.array([m_s, a_s, w_s, 0.0]))
+    acc = 2 * (pushed[:3] - free[:3]) / dt**2
+    x_hat = np.array([1.0, 0, 0])
+    want = m_s / a_s**3 * (3 * (s[:3] @ x_hat) * x_hat - s[:3])  # tidal (Hill) approximation
+    assert np.allclose(acc, want, rtol=2e-2, atol=3e-5)  # the Sun line turns by w_s dt
+    with pytest.raises(ValueError, match="sun"):
+        dynamics.rk4_flow(s, dt, 2, MU, sun=np.array([1.0, 0.0, 0.0, 0.0]))

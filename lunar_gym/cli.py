@@ -21,7 +21,7 @@ import sys
 import numpy as np
 
 from lunar_gym.orbits import families as fam
-from lunar_gym.system import CR3BPSystem
+from lunar_gym.system import PAPER_MU, CR3BPSystem
 
 __all__ = ["main"]
 
@@ -82,7 +82,7 @@ def _cmd_families_build(args) -> int:
     system = _system(args.mu)
     out = args.out
     if out is None:
-        out = fam.DATA_DIR if args.mu is None else fam._cache_dir(system.mu)
+        out = fam.DATA_DIR if system.mu == PAPER_MU else fam.cache_dir(system.mu)
     names = args.family or None
     built = fam.build_catalogue(system, names, out_dir=out, progress=False if args.quiet else None)
     for name, item in built.items():
@@ -188,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"lunar-gym: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # differential correction or propagation failed
+        print(f"lunar-gym: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

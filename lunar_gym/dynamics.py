@@ -24,12 +24,13 @@ Two propagators
 
 from __future__ import annotations
 
-import functools
 import math
 import threading
 
 import numba
 import numpy as np
+
+from lunar_gym.system import check_mu
 
 __all__ = [
     "cr3bp_acceleration",
@@ -51,17 +52,6 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------- validation
-def check_mu(mu) -> float:
-    """Return mu as a float, or raise ``ValueError`` unless it is finite and in (0, 0.5)."""
-    try:
-        value = float(mu)
-    except (TypeError, ValueError):
-        raise ValueError(f"mu must be a number in (0, 0.5), got {mu!r}") from None
-    if not (math.isfinite(value) and 0.0 < value < 0.5):
-        raise ValueError(f"mu must be a finite number in (0, 0.5), got {mu!r}")
-    return value
-
-
 def check_states(states, name: str = "state") -> np.ndarray:
     """Return ``states`` as a float64 array of shape (..., 6), or raise ``ValueError``."""
     arr = np.asarray(states, dtype=np.float64)
@@ -451,6 +441,13 @@ def _check_sun(sun, batch=None):
     return arr
 
 
+def _finite(out, what: str = "RK4 propagation"):
+    """Return ``out``, or raise if a propagation produced non-finite numbers (hit a primary)."""
+    if not np.all(np.isfinite(out)):
+        raise FloatingPointError(f"{what} produced a non-finite state (collision with a primary?)")
+    return out
+
+
 def _one_state(state, name):
     s = check_states(state)
     if s.shape != (6,):
@@ -473,7 +470,7 @@ def rk4_flow(state, dt: float, n_steps: int, mu: float, accel=None, sun=None) ->
     out = np.empty(6)
     s = _one_state(state, "rk4_flow")
     _rk4_core(s, h, n, check_mu(mu), _check_accel(accel, n), _check_sun(sun), out)
-    return out
+    return _finite(out)
 
 
 def rk4_flow_stm(state, dt: float, n_steps: int, mu: float, accel=None, accel_sensitivity=False):
@@ -487,6 +484,7 @@ def rk4_flow_stm(state, dt: float, n_steps: int, mu: float, accel=None, accel_se
     phi = np.empty((6, 9 if accel_sensitivity else 6))
     s = _one_state(state, "rk4_flow_stm")
     _rk4_stm_core(s, h, n, check_mu(mu), _check_accel(accel, n), x, phi)
+    _finite(phi)
     return (x, phi[:, :6].copy(), phi[:, 6:].copy()) if accel_sensitivity else (x, phi)
 
 
@@ -497,7 +495,7 @@ def rk4_flow_batch(states, dt: float, n_steps: int, mu: float, accel=None, sun=N
     out = np.empty_like(s)
     m = s.shape[0]
     _rk4_batch(s, h, n, check_mu(mu), _check_accel(accel, n, m), _check_sun(sun, m), out)
-    return out
+    return _finite(out)
 
 
 def rk4_flow_stm_batch(
@@ -509,6 +507,7 @@ def rk4_flow_stm_batch(
     x = np.empty_like(s)
     phi = np.empty((s.shape[0], 6, 9 if accel_sensitivity else 6))
     _rk4_stm_batch(s, h, n, check_mu(mu), _check_accel(accel, n, s.shape[0]), x, phi)
+    _finite(phi)
     if accel_sensitivity:
         return x, phi[:, :, :6].copy(), phi[:, :, 6:].copy()
     return x, phi
@@ -516,12 +515,14 @@ def rk4_flow_stm_batch(
 
 # ----------------------------------------------------------------------- high-accuracy propagator
 _TAYLOR_TOL = 1e-16
-_lock = threading.Lock()
+_local = threading.local()
 
 
-@functools.cache
-def _taylor_integrator(with_stm: bool, thread: int):
-    """A heyoka Taylor integrator for the CR3BP (mu = par[0]), optionally with variational eqs."""
+def _build_taylor(with_stm: bool):
+    """A heyoka Taylor integrator for the CR3BP (mu = par[0]), optionally with variational eqs.
+
+    heyoka caches the compiled code on disk, so building one costs about 0.2 s after the first.
+    """
     import heyoka as hy
 
     x, y, z, vx, vy, vz = hy.make_vars("x", "y", "z", "vx", "vy", "vz")
@@ -535,7 +536,11 @@ def _taylor_integrator(with_stm: bool, thread: int):
 
 
 def _integrator(with_stm: bool):
-    return _taylor_integrator(with_stm, threading.get_ident())
+    """This thread's integrator (heyoka integrators are stateful: one per thread)."""
+    cache = _local.__dict__
+    if with_stm not in cache:
+        cache[with_stm] = _build_taylor(with_stm)
+    return cache[with_stm]
 
 
 def propagate(state, t, mu: float, stm: bool = False, t_eval=None):
@@ -616,8 +621,9 @@ def casadi_rk4(mu: float, dt: float, n_steps: int):
     """The fixed-step RK4 flow as a CasADi ``Function('cr3bp_rk4', [x(6), dv(3)], [x+(6)])``.
 
     The impulse ``dv`` (VU) is added to the velocity at the start of the interval, then ``n_steps``
-    RK4 substeps cover ``dt`` TU -- the same discretisation as :func:`rk4_flow`. The substep loop is
-    kept as a CasADi loop (``mapaccum``), which keeps generated code small.
+    RK4 substeps cover ``dt`` TU -- the same discretisation as :func:`rk4_flow`. One substep is an SX
+    function and the substeps are an MX ``fold`` over it, so the loop stays a loop (generated code
+    does not grow with ``n_steps``).
     """
     import casadi as ca
 
@@ -629,8 +635,8 @@ def casadi_rk4(mu: float, dt: float, n_steps: int):
     k3 = f(x + 0.5 * h * k2)
     k4 = f(x + h * k3)
     step = ca.Function("rk4_step", [x], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    xs = ca.SX.sym("x0", 6)
-    dv = ca.SX.sym("dv", 3)
+    xs = ca.MX.sym("x0", 6)
+    dv = ca.MX.sym("dv", 3)
     x0 = ca.vertcat(xs[:3], xs[3:] + dv)
     xf = step.fold(n)(x0) if n > 1 else step(x0)
     return ca.Function("cr3bp_rk4", [xs, dv], [xf], ["x", "dv"], ["xf"])

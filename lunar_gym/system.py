@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CR3BPSystem", "PAPER_MU", "JPL_MU"]
+__all__ = ["CR3BPSystem", "PAPER_MU", "JPL_MU", "check_mu"]
 
 #: Mass parameter used by Atallah & Servadio (AAS 25-623): the project's default.
 PAPER_MU = 0.01215
@@ -30,6 +30,19 @@ _JPL_LU_KM = 389_703.264829278
 _JPL_TU_S = 382_981.289129055
 
 _MOON_RADIUS_KM = 1_737.4
+
+
+def check_mu(mu) -> float:
+    """Return mu as a float, or raise ``ValueError`` unless it is finite and in (0, 0.5)."""
+    try:
+        value = float(mu)
+    except (TypeError, ValueError):
+        raise ValueError(f"mu must be a number in (0, 0.5), got {mu!r}") from None
+    if not (math.isfinite(value) and 0.0 < value < 0.5):
+        raise ValueError(f"mu must be a finite number in (0, 0.5), got {mu!r}")
+    return value
+
+
 _EARTH_RADIUS_KM = 6_378.137
 
 
@@ -65,14 +78,11 @@ class CR3BPSystem:
     name: str = "earth-moon"
 
     def __post_init__(self) -> None:
-        mu = self.mu
-        if not (isinstance(mu, (int, float, np.floating)) and math.isfinite(mu) and 0.0 < mu < 0.5):
-            raise ValueError(f"mu must be a finite number in (0, 0.5), got {mu!r}")
+        object.__setattr__(self, "mu", check_mu(self.mu))
         for field in ("length_unit_km", "time_unit_s", "primary_radius_km", "secondary_radius_km"):
             value = getattr(self, field)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{field} must be a positive finite number, got {value!r}")
-        object.__setattr__(self, "mu", float(mu))
 
     # ----------------------------------------------------------------- presets
     @classmethod

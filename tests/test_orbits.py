@@ -238,3 +238,33 @@ def test_models_pickle(models):
     clone = pickle.loads(pickle.dumps(model))
     chi = np.linspace(*model.chi_range, 5)
     assert np.array_equal(clone.evaluate(chi, 0.3), model.evaluate(chi, 0.3))
+
+
+def test_family_is_a_single_monotone_curve(models):
+    # the family coordinate orders the members; an independent quantity must follow the same order
+    for name, other in (
+        ("L1_lyapunov", "perilune"),
+        ("L2_lyapunov", "perilune"),
+        ("L1_halo_south", "perilune"),
+        ("L2_halo_north", "perilune"),
+        ("L1_nrho_south", "chi_geometric"),
+        ("L2_nrho_north", "chi_geometric"),
+    ):
+        d = np.diff(models[name].members[other])
+        assert np.all(d < 0) or np.all(d > 0), name
+
+
+def test_exact_member_match_is_returned_once(models):
+    period = models["L2_nrho_south"].members["period"][300]
+    recs = fam.find_members("L2_nrho_south", period=period)
+    assert len(recs) == 1 and recs[0]["period"] == pytest.approx(period, rel=1e-13)
+
+
+def test_orbit_cli_chi_range_is_in_km(capsys):
+    assert cli(["orbit", "L2_nrho_south", "--chi", "50000"]) == 2
+    err = capsys.readouterr().err
+    assert "50,000.000 km" in err and "2,739" in err and "17,390" in err
+    assert cli(["orbit", "L2_halo", "--period", "3"]) == 2
+    assert "L2_halo_south" in capsys.readouterr().err
+    assert cli(["orbit", "L2_nrho_south", "--period", "nan"]) == 2
+    assert "finite" in capsys.readouterr().err

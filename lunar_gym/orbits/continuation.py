@@ -74,7 +74,7 @@ def continue_family(
     stop : callable, optional
         u -> reason string to stop (the member u is not kept) or None to go on.
     tol : float
-        Newton tolerance on |G| and on the step.
+        Newton tolerance on the step; a member is accepted when then |G| < 1e3 tol.
     grow_below : int
         The step grows by 1.5 when Newton converged in fewer iterations than this.
     """
@@ -98,7 +98,10 @@ def continue_family(
                     break
                 a = np.vstack([jac, t])
                 r = np.concatenate([g, [(cand - u) @ t - ds]])
-                step = np.linalg.solve(a, -r)
+                try:
+                    step = np.linalg.solve(a, -r)
+                except np.linalg.LinAlgError:  # singular bordered system: a failed step
+                    break
                 cand = cand + step
                 if np.linalg.norm(step) < tol * max(1.0, np.linalg.norm(cand)):
                     try:

@@ -81,9 +81,9 @@ class SymmetricOrbitProblem:
 def newton(fun, u0, tol: float = 1e-13, max_iter: int = 12, fixed: int | None = None):
     """Newton (least-norm for under-determined systems) on ``fun(u) -> (G, dG/du)``.
 
-    With ``fixed`` the unknown of that index is held at its initial value (a square system). After
-    the step falls below ``tol`` the iteration goes on while |G| still decreases (at most three more
-    steps), so members are converged to the floor set by rounding, not just below ``tol``.
+    With ``fixed`` the unknown of that index is held at its initial value (a square system). Once
+    |G| < 1e3 tol the iteration goes on while |G| still decreases (or until four steps have been
+    below ``tol``), so members are converged to the floor set by rounding, not just below ``tol``.
     Returns (u, iterations); raises :class:`CorrectionError` when it does not converge.
     """
     u = np.array(u0, dtype=float)

@@ -9,7 +9,7 @@ conditions (:mod:`lunar_gym.orbits.correction`):
 * ``L1_lyapunov``, ``L2_lyapunov``: from the linearised orbit of amplitude 1,500 km about the point,
   out to the member whose perilune altitude falls to 5,000 km, whose period reaches 4.4 TU (19.1
   days) or whose periodicity error exceeds 5e-12 (``LYAPUNOV_CLOSURE_LIMIT``), whichever comes
-  first; the last two do, at both points. Large Lyapunov orbits are so sensitive that a float64
+  first: the period cap ends L1 (19.1 days), the closure limit ends L2 (16.8 days). Large Lyapunov orbits are so sensitive that a float64
   initial state cannot close to 1e-11 after one period: a member of period 5.6 TU measured 3.7e-11
   even propagated in extended precision.
 * ``L1_halo_*``, ``L2_halo_*``: from the member whose apex distance chi is ``halo_start_km`` (close to
@@ -54,8 +54,13 @@ from scipy.optimize import minimize_scalar
 
 from lunar_gym import dynamics
 from lunar_gym.orbits.continuation import continue_family
-from lunar_gym.orbits.correction import SymmetricOrbitProblem, lyapunov_guess, newton
-from lunar_gym.system import CR3BPSystem
+from lunar_gym.orbits.correction import (
+    CorrectionError,
+    SymmetricOrbitProblem,
+    lyapunov_guess,
+    newton,
+)
+from lunar_gym.system import PAPER_MU, CR3BPSystem
 
 __all__ = [
     "FamilySpec",
@@ -113,8 +118,10 @@ class FamilySpec:
         The family coordinate used as the model's chi (LU): ``"nu0_distance"`` (the paper's chi for
         Lyapunov orbits: distance from the libration point to the nu = 0 point), ``"apex_distance"``
         (the paper's chi for halo orbits: distance from the libration point to the highest point) or
-        ``"perilune_distance"`` (NRHOs, where the paper's chi is not monotone: it peaks within a few
-        km of the 9:2 NRHO; the perilune radius, distance from the Moon's centre, is monotone).
+        ``"perilune_distance"`` (NRHOs: the paper's chi flattens towards its maximum, reached at a
+        perilune of about 2,710 km just past the family's end, and changes by under 1 km between
+        members near the 9:2 NRHO, so it cannot identify orbits there; the perilune radius,
+        distance from the Moon's centre, is strictly monotone and well conditioned).
     pieces : int
         Number of sub-manifolds (equal member counts).
     basis, orders : str, tuple
@@ -231,7 +238,7 @@ def stability_indices(monodromy: np.ndarray) -> np.ndarray:
     # the remaining four form two reciprocal pairs with (nearly) equal index: pair them up
     rest = rest[np.argsort(-np.abs(rest))]
     pairs = np.array([rest[0:2].mean(), rest[2:4].mean()])
-    return np.real_if_close(pairs, tol=1e6).real.astype(float)
+    return np.real(pairs).astype(float)  # real for unit-circle and real pairs
 
 
 def member_properties(state, period: float, system: CR3BPSystem, spec: FamilySpec) -> dict:
@@ -328,8 +335,13 @@ def _bifurcation(system: CR3BPSystem, point: int, lyap: np.ndarray):
         return 0.5 * (m[2, 2] + m[5, 5]) - 1.0
 
     vals = np.array([vertical(u) for u in lyap])
-    k = int(np.flatnonzero(np.diff(np.sign(vals)) != 0)[0])
-    return lyap[k]
+    change = np.flatnonzero(np.diff(np.sign(vals)) != 0)
+    if change.size == 0:
+        raise CorrectionError(
+            f"no halo bifurcation found along the L{point} Lyapunov family (vertical stability "
+            "index never crosses 1); continue the Lyapunov family further"
+        )
+    return lyap[int(change[0])]
 
 
 def continue_halo(
@@ -416,7 +428,7 @@ def solve_along(
             if side == 1:
                 fa *= 0.5
             side = 1
-    return u
+    raise CorrectionError(f"no member with h = 0 found in {max_iter} steps (|h| = {abs(fm):.2e})")
 
 
 def build_members(
@@ -471,7 +483,14 @@ def build_members(
         return float(np.max(np.abs(stability_indices(m)))) - 1.0 - 1e-9
 
     vals = np.array([largest_index(u) for u in apex])
-    k = int(np.flatnonzero(vals <= 0)[0])
+    stable = np.flatnonzero(vals <= 0)
+    if stable.size == 0 or stable[0] == 0:
+        raise CorrectionError(
+            f"L{point} halo family: cannot place the HO/NRHO boundary (onset of stability) "
+            f"between members ({stable.size} stable members, first at index "
+            f"{stable[0] if stable.size else None})"
+        )
+    k = int(stable[0])
     boundary = solve_along(prob, apex[k - 1], apex[k], largest_index, tol=1e-10)
     halo_rows = list(apex[:k]) + [boundary]
     nrho_rows = [boundary] + list(apex[k:])
@@ -802,8 +821,9 @@ def write_catalogue(built: dict[str, dict], system: CR3BPSystem, out_dir) -> Pat
     return path
 
 
-def _rebuild_hint(name: str) -> str:
-    return f"rebuild it with `lunar-gym families build --family {name}`"
+def _rebuild_hint(name: str, mu: float | None = None) -> str:
+    extra = "" if mu is None or mu == PAPER_MU else f" --mu {mu!r}"
+    return f"rebuild it with `lunar-gym families build --family {name}{extra}`"
 
 
 def read_manifest(data_dir=None) -> dict:
@@ -828,9 +848,10 @@ def read_manifest(data_dir=None) -> dict:
     return manifest
 
 
-def _cache_dir(mu: float) -> Path:
+def cache_dir(mu: float) -> Path:
+    """Where catalogues for a mu other than the shipped one are built and kept."""
     root = Path(os.environ.get("LUNAR_GYM_CACHE", Path.home() / ".cache" / "lunar_gym"))
-    return root / f"mu_{mu:.17g}"
+    return root / f"mu_{mu!r}"
 
 
 def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
@@ -849,7 +870,7 @@ def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
         if shipped["mu"] == system.mu:
             data_dir = DATA_DIR
         else:
-            data_dir = _cache_dir(system.mu)
+            data_dir = cache_dir(system.mu)
             have = (data_dir / MANIFEST).exists() and spec.name in read_manifest(data_dir)[
                 "families"
             ]
@@ -868,11 +889,13 @@ def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
     file = Path(data_dir) / f"{spec.name}.npz"
     if entry is None or not file.exists():
         raise FileNotFoundError(
-            f"data file {file} for family {spec.name} is missing; " + _rebuild_hint(spec.name)
+            f"data file {file} for family {spec.name} is missing; "
+            + _rebuild_hint(spec.name, system.mu)
         )
     if _sha256(file) != entry["sha256"]:
         raise ValueError(
-            f"data file {file} is corrupt (checksum mismatch); " + _rebuild_hint(spec.name)
+            f"data file {file} is corrupt (checksum mismatch); "
+            + _rebuild_hint(spec.name, system.mu)
         )
     try:
         with np.load(file) as data:
@@ -880,53 +903,14 @@ def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
         return FamilyModel.from_arrays(arrays, system)
     except Exception as exc:  # a file that passes the checksum but does not parse
         raise ValueError(
-            f"data file {file} cannot be read ({exc}); " + _rebuild_hint(spec.name)
+            f"data file {file} cannot be read ({exc}); " + _rebuild_hint(spec.name, system.mu)
         ) from exc
 
 
-def _load_members(spec: FamilySpec) -> dict[str, np.ndarray]:
-    """Member arrays of the shipped family (its own mu)."""
-    return load_family(spec.name).members
-
-
-def find_members(
-    name: str,
-    *,
-    jacobi: float | None = None,
-    chi: float | None = None,
-    period: float | None = None,
-    system: CR3BPSystem | None = None,
-) -> list[dict]:
-    """Every member of family ``name`` with the given Jacobi constant, chi or period, corrected afresh.
-
-    Exactly one of ``jacobi`` (nondimensional), ``chi`` (the family coordinate of the model, LU) or
-    ``period`` (TU) is given. Members are bracketed on the shipped catalogue; with a ``system`` of
-    another mu the bracketing members are first re-corrected for that mu (pseudo-arclength plane
-    constraint), then each match is converged by regula falsi along the family. A Jacobi constant or a
-    period can match several members. Returns member records (:func:`member_properties`), in family
-    order; raises ``ValueError`` when nothing matches, giving the family's range.
-    """
-    spec = get_spec(name)
-    given = {
-        k: v for k, v in (("jacobi", jacobi), ("chi", chi), ("period", period)) if v is not None
-    }
-    if len(given) != 1:
-        raise ValueError(f"give exactly one of jacobi, chi, period (got {sorted(given) or 'none'})")
-    ((key, target),) = given.items()
-    target = float(target)
-    if not np.isfinite(target):
-        raise ValueError(f"{key} must be finite, got {target!r}")
-    system = system or CR3BPSystem.earth_moon()
-    arrays = _load_members(spec)
+def _matches(spec, arrays, key, target, system, recorrect: bool) -> list[dict]:
+    """Members of ``arrays`` (a family's member arrays) where ``key`` equals ``target``."""
     field = {"jacobi": "jacobi", "chi": "coordinate", "period": "period"}[key]
-    values = arrays[field]
-    crossings = np.flatnonzero(np.diff(np.sign(values - target)) != 0)
-    exact = np.flatnonzero(values == target)
-    if crossings.size == 0 and exact.size == 0:
-        raise ValueError(
-            f"no member of {spec.name} has {key} = {target!r}; the family spans {key} "
-            f"{values.min():.12g} .. {values.max():.12g}"
-        )
+    sign = np.sign(arrays[field] - target)
     prob = SymmetricOrbitProblem(system.mu, spatial=spec.spatial)
     xl = dynamics.libration_points(system.mu)[spec.point - 1]
 
@@ -945,21 +929,73 @@ def find_members(
             return abs(s[0] - xl[0]) - target
         return float(np.linalg.norm(s[:3] - xl)) - target
 
-    same_mu = abs(system.mu - read_manifest()["mu"]) == 0.0
-    out = []
-    for i in sorted(set(crossings.tolist()) | set((exact - 1).clip(0).tolist())):
+    found = []
+    for i in np.flatnonzero(sign == 0):  # a stored member matches exactly
+        found.append((i, u_of(i) if not recorrect else None))
+    for i in np.flatnonzero(sign[:-1] * sign[1:] < 0):
         ua, ub = u_of(i), u_of(i + 1)
-        if not same_mu:
+        if recorrect:  # another mu: move the bracket onto that mu's family first
             t = (ub - ua) / np.linalg.norm(ub - ua)
             ua, ub = _corrected_on_plane(prob, ua, t), _corrected_on_plane(prob, ub, t)
-        if h(ua) == 0.0:
-            u = ua
-        elif h(ub) == 0.0:
-            u = ub
+            if np.sign(h(ua)) == np.sign(h(ub)):
+                continue  # the bracket no longer straddles the target at this mu
+        found.append((i + 0.5, solve_along(prob, ua, ub, h)))
+    found = [(k, u) for k, u in found if u is not None]
+    out = []
+    for _, u in sorted(found, key=lambda item: item[0]):
+        rec = member_properties(prob.state(u), 2.0 * u[-1], system, spec)
+        if rec["closure"] > 1e-11:
+            log.warning(
+                "%s member with %s = %r closes only to %.1e", spec.name, key, target, rec["closure"]
+            )
+        out.append(rec)
+    return out
+
+
+def find_members(
+    name: str,
+    *,
+    jacobi: float | None = None,
+    chi: float | None = None,
+    period: float | None = None,
+    system: CR3BPSystem | None = None,
+) -> list[dict]:
+    """Every member of family ``name`` with the given Jacobi constant, chi or period, corrected afresh.
+
+    Exactly one of ``jacobi`` (nondimensional), ``chi`` (the family coordinate of the model, LU) or
+    ``period`` (TU) is given. Members are bracketed on the shipped catalogue and converged by
+    regula falsi along the family. With a ``system`` of another mu the brackets are first
+    re-corrected for that mu (enough for small changes, such as the paper's mu to JPL's); when that
+    finds nothing, the family is continued afresh at that mu (:func:`load_family`, cached). A Jacobi
+    constant or a period can match several members. Returns member records
+    (:func:`member_properties`) in family order; raises ``ValueError`` when nothing matches, giving
+    the family's range.
+    """
+    spec = get_spec(name)
+    given = {
+        k: v for k, v in (("jacobi", jacobi), ("chi", chi), ("period", period)) if v is not None
+    }
+    if len(given) != 1:
+        raise ValueError(f"give exactly one of jacobi, chi, period (got {sorted(given) or 'none'})")
+    ((key, target),) = given.items()
+    target = float(target)
+    if not np.isfinite(target):
+        raise ValueError(f"{key} must be finite, got {target!r}")
+    system = system or CR3BPSystem.earth_moon()
+    arrays = load_family(spec.name).members
+    same_mu = system.mu == read_manifest()["mu"]
+    out = _matches(spec, arrays, key, target, system, recorrect=not same_mu)
+    if not out and not same_mu:
+        arrays = load_family(spec.name, system).members
+        out = _matches(spec, arrays, key, target, system, recorrect=False)
+    if not out:
+        field = {"jacobi": "jacobi", "chi": "coordinate", "period": "period"}[key]
+        lo, hi = float(arrays[field].min()), float(arrays[field].max())
+        if key == "chi":
+            span = f"chi {system.to_km(lo):,.3f} .. {system.to_km(hi):,.3f} km ({spec.coordinate})"
+            asked = f"chi = {system.to_km(target):,.3f} km"
         else:
-            try:
-                u = solve_along(prob, ua, ub, h)
-            except ValueError:  # the re-corrected bracket no longer straddles the target
-                continue
-        out.append(member_properties(prob.state(u), 2.0 * u[-1], system, spec))
+            span = f"{key} {lo:.12g} .. {hi:.12g}" + (" TU" if key == "period" else "")
+            asked = f"{key} = {target!r}"
+        raise ValueError(f"no member of {spec.name} has {asked}; the family spans {span}")
     return out

@@ -110,3 +110,21 @@ def test_other_mu_builds_and_caches_a_model_matching_jpl(jpl, tmp_path, monkeypa
     p = model.project(np.array(orbit["state"]))
     assert model.system.to_km(p.distance) < 0.01  # the JPL 9:2 NRHO lies on the JPL-mu family
     assert abs(model.period(p.chi) - orbit["period"]) / orbit["period"] < 1e-7
+
+
+@pytest.mark.parametrize("name", ["L2_halo_south", "L1_lyapunov"])
+def test_paper_basis_is_selectable_and_matches_its_report(name):
+    paper = lunar_gym.load_family(name, basis="paper")
+    default = lunar_gym.load_family(name)
+    assert {p.basis for p in paper.pieces} == {"paper"}
+    assert {p.basis for p in default.pieces} == {"tensor"}
+    entry = fam.read_manifest()["families"][name]["fit"]["paper"]
+    assert len(paper.pieces) == entry["pieces"] and paper.pieces[0].orders == tuple(entry["orders"])
+    m = paper.members
+    worst = 0.0
+    for i in np.flatnonzero(~m["training"])[::25]:
+        rec = {k: m[k][i] for k in ("state", "period", "coordinate")}
+        worst = max(worst, _check(paper, rec)[0])
+    assert 0 < worst <= entry["max_position_km"] * 1.01
+    with pytest.raises(ValueError, match="basis"):
+        lunar_gym.load_family(name, basis="chebyshev")

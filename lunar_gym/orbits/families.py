@@ -705,7 +705,7 @@ def build_catalogue(
                 }
                 report["fit_max_position_km"] = report["fit"]["default"]["max_position_km"]
                 report["fit_max_velocity_mps"] = report["fit"]["default"]["max_velocity_mps"]
-                out[name] = {"model": model, "report": report}
+                out[name] = {"model": model, "paper_model": paper, "report": report}
                 bar.update(1)
     if out_dir is not None:
         write_catalogue(out, system, out_dir)
@@ -810,6 +810,15 @@ def write_catalogue(built: dict[str, dict], system: CR3BPSystem, out_dir) -> Pat
     for name, item in built.items():
         file = out_dir / f"{name}.npz"
         arrays = {f"model/{k}": v for k, v in item["model"].to_arrays().items()}
+        # the paper's basis ships too (selectable with load_family(..., basis="paper")); its
+        # members are the same, so only the fit is stored
+        arrays.update(
+            {
+                f"paper/{k}": v
+                for k, v in item["paper_model"].to_arrays().items()
+                if "member" not in k
+            }
+        )
         with open(file, "wb") as fh:
             np.savez_compressed(fh, **arrays)
         entry = dict(item["report"])
@@ -854,15 +863,20 @@ def cache_dir(mu: float) -> Path:
     return root / f"mu_{mu!r}"
 
 
-def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
+def load_family(
+    name: str, system: CR3BPSystem | None = None, data_dir=None, basis: str = "default"
+):
     """The fitted :class:`~lunar_gym.family_model.FamilyModel` of family ``name``.
 
     With the default system (the paper's mu) the shipped data are loaded. For another mu the family
     is built once for that mu (about 10 s per continuation group) and cached under
-    ``$LUNAR_GYM_CACHE`` (default ``~/.cache/lunar_gym``).
+    ``$LUNAR_GYM_CACHE`` (default ``~/.cache/lunar_gym``). ``basis="paper"`` gives the fit in the
+    paper's MPR basis (stored next to the default, with its own held-out errors in the manifest).
     """
     from lunar_gym.family_model import FamilyModel
 
+    if basis not in ("default", "paper"):
+        raise ValueError(f"basis must be 'default' or 'paper', got {basis!r}")
     spec = get_spec(name)
     system = system or CR3BPSystem.earth_moon()
     if data_dir is None:
@@ -899,7 +913,14 @@ def load_family(name: str, system: CR3BPSystem | None = None, data_dir=None):
         )
     try:
         with np.load(file) as data:
-            arrays = {k.split("/", 1)[1]: data[k] for k in data.files if k.startswith("model/")}
+            stored = {}
+            for key in data.files:
+                group, field = key.split("/", 1)
+                stored.setdefault(group, {})[field] = data[key]
+        arrays = stored["model"]
+        if basis == "paper":  # the paper's fit, with the same members
+            members = {k: v for k, v in arrays.items() if k.startswith("member")}
+            arrays = {**stored["paper"], **members}
         return FamilyModel.from_arrays(arrays, system)
     except Exception as exc:  # a file that passes the checksum but does not parse
         raise ValueError(

@@ -4,6 +4,7 @@ The world (physics, orbit families, navigation, environments) lives here; the po
 sibling package ``controllers``. See README.md for the layout.
 """
 
+from lunar_gym import envs  # noqa: E402,F401  (registers the Gymnasium ids)
 from lunar_gym.dynamics import libration_points
 from lunar_gym.family_model import FamilyModel
 from lunar_gym.orbits.families import family_names as families

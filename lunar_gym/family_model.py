@@ -960,6 +960,7 @@ class FamilyModel:
         self.pieces = self._check_pieces(pieces)
         self.submanifolds = [(p.lo, p.hi) for p in self.pieces]
         self.chi_range = (self.pieces[0].lo, self.pieces[-1].hi)
+        self._libration_x: float | None = None
         self.members = self._check_members(members)
         order = np.argsort(self.members["chi"])
         self._period = CubicSpline(self.members["chi"][order], self.members["period"][order])
@@ -1030,7 +1031,11 @@ class FamilyModel:
     @property
     def libration_point_x(self) -> float:
         """x of the family's libration point, LU."""
-        return float(libration_points(self.system.mu)[_LIBRATION_INDEX[self.libration_point], 0])
+        if self._libration_x is None:  # cached: nu_angle asks for it at every projection
+            self._libration_x = float(
+                libration_points(self.system.mu)[_LIBRATION_INDEX[self.libration_point], 0]
+            )
+        return self._libration_x
 
     def __repr__(self) -> str:
         return (

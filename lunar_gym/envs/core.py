@@ -1,0 +1,352 @@
+"""The simulator shared by :class:`FamilyKeepingEnv` and its native vector env.
+
+:class:`Simulator` holds a batch of N episodes as arrays (N = 1 for the single env) and advances
+them together: the batched numeric kernels do the same arithmetic per element whatever N is, and
+every random draw of episode i comes from episode i's own ``numpy.random.Generator`` in a fixed
+order, so a vector env reproduces N single envs bit for bit.
+
+One step (one control interval Ts = T0 / impulses_per_rev, T0 the period of the starting member):
+
+1. the impulse dV = action * dv_max changes the true velocity and the estimate's;
+2. the truth is propagated over Ts with ``substeps`` RK4 substeps and the disturbance;
+3. the EKF predicts over Ts, measures (range and line of sight) and updates;
+4. the family model projects the true state (reward, termination) and the estimate (observation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from lunar_gym import dynamics
+from lunar_gym.family_model import FamilyModel
+from lunar_gym.navigation import EKF, MeasurementModel, nees
+from lunar_gym.orbits.families import load_family
+from lunar_gym.perturbations import Disturbance, make_disturbance
+from lunar_gym.system import CR3BPSystem
+
+__all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_observation"]
+
+OBS_SIZE = 18
+TERMINATION_REASONS = ("", "left_tube", "impact", "left_family_range", "diverged")
+
+
+def _number(value, name: str, lo: float = 0.0, strict: bool = True, allow_inf=False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    ok = (math.isfinite(v) or (allow_inf and v == math.inf)) and (v > lo if strict else v >= lo)
+    if not ok:
+        rel = ">" if strict else ">="
+        raise ValueError(f"{name} must be a finite number {rel} {lo:g}, got {value!r}")
+    return v
+
+
+def _integer(value, name: str, lo: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Validated settings of the environment (see :class:`FamilyKeepingEnv` for their meaning)."""
+
+    family: str = "L2_halo_south"
+    revolutions: float = 10.0
+    impulses_per_rev: int = 20
+    substeps: int = 50
+    dv_max_mps: float = 1.0
+    disturbance: object = "paper"
+    observation: str = "estimate"
+    navigation: bool = True
+    observer: object = "moon"
+    range_sigma_km: float = 1.0
+    los_sigma_arcsec: float = 10.0
+    estimate_bias: bool = False
+    initial_position_sigma_km: float = 10.0
+    initial_velocity_sigma_mps: float = 0.01
+    tube_radius_km: float = 100.0
+    distance_scale_km: float = 10.0
+    dv_scale_mps: float = 0.1
+    dv_weight: float = 1.0
+    start_margin: float = 0.05
+
+    def __post_init__(self):
+        _number(self.revolutions, "revolutions")
+        _integer(self.impulses_per_rev, "impulses_per_rev")
+        _integer(self.substeps, "substeps")
+        _number(self.dv_max_mps, "dv_max_mps")
+        if self.observation not in ("estimate", "truth"):
+            raise ValueError(f"observation must be 'estimate' or 'truth', got {self.observation!r}")
+        for flag in ("navigation", "estimate_bias"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise ValueError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
+        if not self.navigation and self.observation == "estimate" and self.estimate_bias:
+            raise ValueError("estimate_bias needs navigation=True")
+        _number(self.range_sigma_km, "range_sigma_km")
+        _number(self.los_sigma_arcsec, "los_sigma_arcsec")
+        _number(self.initial_position_sigma_km, "initial_position_sigma_km", strict=False)
+        _number(self.initial_velocity_sigma_mps, "initial_velocity_sigma_mps", strict=False)
+        _number(self.tube_radius_km, "tube_radius_km")
+        _number(self.distance_scale_km, "distance_scale_km")
+        _number(self.dv_scale_mps, "dv_scale_mps")
+        _number(self.dv_weight, "dv_weight", strict=False)
+        m = _number(self.start_margin, "start_margin", strict=False)
+        if m >= 0.5:
+            raise ValueError(f"start_margin must be in [0, 0.5), got {self.start_margin!r}")
+        if self.initial_position_sigma_km >= self.tube_radius_km:
+            raise ValueError(
+                f"initial_position_sigma_km ({self.initial_position_sigma_km}) must be smaller than "
+                f"tube_radius_km ({self.tube_radius_km})"
+            )
+
+
+def decode_observation(obs, model: FamilyModel, scales: np.ndarray) -> np.ndarray:
+    """The estimated state (6,) or (N, 6), nondimensional, from observations (see the env manual)."""
+    o = np.asarray(obs, dtype=np.float64)
+    xl = np.array([model.libration_point_x, 0.0, 0.0])
+    out = np.empty(o.shape[:-1] + (6,))
+    out[..., :3] = xl + o[..., 0:3] * scales[0]
+    out[..., 3:] = o[..., 3:6] * scales[1]
+    return out
+
+
+class Simulator:
+    """N episodes of the family-keeping problem, advanced together (see the module docstring)."""
+
+    def __init__(self, config: EnvConfig, n: int, system: CR3BPSystem | None = None):
+        self.config = config
+        self.n = _integer(n, "num_envs")
+        self.system = system or CR3BPSystem.earth_moon()
+        self.model = load_family(config.family, self.system)
+        self.disturbance: Disturbance = make_disturbance(config.disturbance)
+        s = self.system
+        members = self.model.members
+        xl = np.array([self.model.libration_point_x, 0.0, 0.0])
+        # observation scales: positions about the libration point, speeds, deviations
+        self.scales = np.array(
+            [
+                float(np.max(np.linalg.norm(members["state"][:, :3] - xl, axis=1))),
+                float(np.max(np.linalg.norm(members["state"][:, 3:], axis=1))),
+                s.from_km(config.tube_radius_km),
+                s.from_mps(config.dv_max_mps),
+            ]
+        )
+        self.dv_max = s.from_mps(config.dv_max_mps)
+        self.tube = s.from_km(config.tube_radius_km)
+        self.measurements = MeasurementModel(
+            s, config.observer, config.range_sigma_km, config.los_sigma_arcsec
+        )
+        self.accel_sigma = max(self.disturbance.filter_sigma(s), 1e-8)
+        self.n_est = 9 if config.estimate_bias else 6
+        lo, hi = self.model.chi_range
+        pad = config.start_margin * (hi - lo)
+        self.start_range = (lo + pad, hi - pad)
+        self._allocate()
+
+    # ------------------------------------------------------------------ state
+    def _allocate(self):
+        n, k = self.n, self.n_est
+        self.truth = np.zeros((n, 6))
+        self.est = np.zeros((n, k))
+        self.cov = np.zeros((n, k, k))
+        self.dt = np.ones(n)
+        self.t = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.max_steps = np.ones(n, dtype=np.int64)
+        self.chi = np.zeros(n)
+        self.nu = np.zeros(n)
+        self.echi = np.zeros(n)
+        self.enu = np.zeros(n)
+        self.distance = np.zeros(n)
+        self.velocity_distance = np.zeros(n)
+        self.point = np.zeros((n, 6))
+        self.epoint = np.zeros((n, 6))
+        self.dv_total = np.zeros(n)
+        self.last_dv = np.zeros(n)
+        self.nis = np.zeros(n)
+        self.reason = np.zeros(n, dtype=np.int64)
+        self.episodes: list = [None] * n
+        self.ekfs: list = [None] * n
+
+    def reset_rows(self, rows, rngs) -> None:
+        """Start new episodes in ``rows``, drawing from ``rngs[i]`` for row i."""
+        cfg, s, model = self.config, self.system, self.model
+        for i in rows:
+            rng = rngs[i]
+            chi = rng.uniform(*self.start_range)
+            nu = rng.uniform(-np.pi, np.pi)
+            x = model.evaluate(chi, nu)
+            x[:3] += s.from_km(cfg.initial_position_sigma_km) * rng.standard_normal(3)
+            x[3:] += s.from_mps(cfg.initial_velocity_sigma_mps) * rng.standard_normal(3)
+            period = model.period(chi)
+            self.truth[i] = x
+            self.dt[i] = period / cfg.impulses_per_rev
+            self.t[i] = 0.0
+            self.steps[i] = 0
+            self.max_steps[i] = max(1, int(round(cfg.revolutions * cfg.impulses_per_rev)))
+            self.episodes[i] = self.disturbance.start(rng, s)
+            ekf = EKF(
+                self.dt[i], cfg.substeps, s, self.measurements, accel_sigma=self.accel_sigma,
+                estimate_bias=cfg.estimate_bias,
+            )  # fmt: skip
+            self.ekfs[i] = ekf
+            if cfg.navigation:
+                x0, p0 = ekf.initial_estimate(x[None], rng)
+                z = self.measurements.measure(x[None], rng.standard_normal((1, 3)))
+                x0, p0, nis = ekf.update(x0, p0, z)  # the first measurement set, taken at t = 0
+                self.est[i], self.cov[i], self.nis[i] = x0[0], p0[0], nis[0]
+            else:
+                self.est[i, :6] = x
+                self.cov[i] = 0.0
+                self.nis[i] = 0.0
+            self.chi[i], self.nu[i] = chi, nu
+            self.echi[i], self.enu[i] = chi, nu
+            self.dv_total[i] = 0.0
+            self.last_dv[i] = 0.0
+            self.reason[i] = 0
+        rows = np.asarray(rows, dtype=np.int64)
+        self._project(rows)
+
+    def _project(self, rows) -> None:
+        model = self.model
+        p = model.project(self.truth[rows], self.chi[rows], model.nu_angle(self.truth[rows]))
+        self.chi[rows], self.nu[rows] = p.chi, p.nu
+        self.distance[rows], self.velocity_distance[rows] = p.distance, p.velocity_distance
+        self.point[rows] = p.point
+        if self.config.observation == "truth":
+            self.echi[rows], self.enu[rows], self.epoint[rows] = p.chi, p.nu, p.point
+            return
+        e = self.est[rows, :6]
+        q = model.project(e, self.echi[rows], model.nu_angle(e))
+        self.echi[rows], self.enu[rows], self.epoint[rows] = q.chi, q.nu, q.point
+
+    def step(self, actions: np.ndarray, active=None):
+        """Advance the ``active`` rows (default all) one interval.
+
+        Inactive rows are left untouched and draw nothing from their generators. Returns (reward,
+        terminated, truncated) arrays over all rows (meaningful for the active ones).
+        """
+        cfg, s = self.config, self.system
+        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 3)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {actions!r}")
+        rows = np.arange(self.n) if active is None else np.flatnonzero(active)
+        dv = np.clip(a[rows], -1.0, 1.0) * self.dv_max
+        self.truth[rows, 3:] += dv
+        self.est[rows, 3:6] += dv
+        self.last_dv[rows] = np.linalg.norm(dv, axis=1)
+        self.dv_total[rows] += self.last_dv[rows]
+        before = self.truth.copy()
+        n_sub = cfg.substeps
+        acc = np.zeros((self.n, n_sub, 3))
+        sun = np.zeros((self.n, 4))
+        sun[:, 1] = 1.0  # unused rows: zero mass
+        has_sun = False
+        noise = np.zeros((self.n, 3))
+        for i in rows:
+            h = self.dt[i] / n_sub
+            a_i, s_i = self.disturbance.interval(
+                self.episodes[i], self._rngs[i], self.t[i], h, n_sub, s
+            )
+            if a_i is not None:
+                acc[i] = a_i
+            if s_i is not None:
+                sun[i], has_sun = s_i, True
+            noise[i] = self._rngs[i].standard_normal(3)
+        for i in rows:
+            kw = {"sun": sun[i]} if has_sun else {}
+            try:
+                self.truth[i] = dynamics.rk4_flow(
+                    self.truth[i], self.dt[i], n_sub, s.mu, accel=acc[i], **kw
+                )
+            except FloatingPointError:
+                self.truth[i] = before[i]
+                self.reason[i] = 4
+        self.t[rows] += self.dt[rows]
+        self.steps[rows] += 1
+        if cfg.navigation:
+            z = self.measurements.measure(self.truth, noise)
+            for i in rows:
+                x, p, nis = self.ekfs[i].step(self.est[i][None], self.cov[i][None], z[i][None])
+                self.est[i], self.cov[i], self.nis[i] = x[0], p[0], nis[0]
+        else:
+            self.est[rows, :6] = self.truth[rows]
+        self._project(rows)
+        return self._score()
+
+    def _score(self):
+        cfg, s = self.config, self.system
+        r_moon = np.linalg.norm(self.truth[:, :3] - s.secondary_position, axis=1)
+        r_earth = np.linalg.norm(self.truth[:, :3] - s.primary_position, axis=1)
+        impact = (r_moon < s.from_km(s.secondary_radius_km)) | (
+            r_earth < s.from_km(s.primary_radius_km)
+        )
+        lo, hi = self.model.chi_range
+        edge = ((self.chi <= lo) | (self.chi >= hi)) & (self.distance > 0.05 * self.tube)
+        reason = self.reason.copy()
+        reason[(reason == 0) & (self.distance > self.tube)] = 1
+        reason[(reason == 0) & impact] = 2
+        reason[(reason == 0) & edge] = 3
+        self.reason = reason
+        terminated = reason > 0
+        truncated = ~terminated & (self.steps >= self.max_steps)
+        d = s.to_km(self.distance) / cfg.distance_scale_km
+        reward = -(d**2) - cfg.dv_weight * s.to_mps(self.last_dv) / cfg.dv_scale_mps
+        remaining = np.maximum(self.max_steps - self.steps, 0)
+        penalty = (cfg.tube_radius_km / cfg.distance_scale_km) ** 2 * (remaining + 1)
+        reward = np.where(terminated, reward - penalty, reward)
+        return reward, terminated, truncated
+
+    # ------------------------------------------------------------ observations
+    def observations(self) -> np.ndarray:
+        """(N, OBS_SIZE) float32 observations (see the env manual)."""
+        src = self.truth if self.config.observation == "truth" else self.est[:, :6]
+        xl = np.array([self.model.libration_point_x, 0.0, 0.0])
+        lo, hi = self.model.chi_range
+        o = np.empty((self.n, OBS_SIZE))
+        o[:, 0:3] = (src[:, :3] - xl) / self.scales[0]
+        o[:, 3:6] = src[:, 3:] / self.scales[1]
+        o[:, 6:9] = (src[:, :3] - self.epoint[:, :3]) / self.scales[2]
+        o[:, 9:12] = (src[:, 3:] - self.epoint[:, 3:]) / self.scales[3]
+        o[:, 12] = 2.0 * (self.echi - lo) / (hi - lo) - 1.0
+        o[:, 13] = np.cos(self.enu)
+        o[:, 14] = np.sin(self.enu)
+        if self.config.observation == "truth" or not self.config.navigation:
+            o[:, 15:17] = 0.0
+        else:
+            o[:, 15] = np.sqrt(np.trace(self.cov[:, :3, :3], axis1=1, axis2=2) / 3) / self.scales[2]
+            o[:, 16] = (
+                np.sqrt(np.trace(self.cov[:, 3:6, 3:6], axis1=1, axis2=2) / 3) / self.scales[3]
+            )
+        o[:, 17] = 2.0 * self.steps / self.max_steps - 1.0
+        return o.astype(np.float32)
+
+    def info_row(self, i: int) -> dict:
+        s = self.system
+        info = {
+            "true_state": self.truth[i].copy(),
+            "estimate": self.est[i, :6].copy(),
+            "covariance": self.cov[i, :6, :6].copy(),
+            "chi": float(self.chi[i]),
+            "nu": float(self.nu[i]),
+            "distance_km": float(s.to_km(self.distance[i])),
+            "dv_mps": float(s.to_mps(self.last_dv[i])),
+            "dv_total_mps": float(s.to_mps(self.dv_total[i])),
+            "time_days": float(s.to_days(self.t[i])),
+            "nees": float(
+                nees(self.est[i, :6][None], self.cov[i, :6, :6][None], self.truth[i][None])[0]
+            )
+            if self.config.navigation
+            else 0.0,
+            "nis": float(self.nis[i]),
+            "termination": TERMINATION_REASONS[int(self.reason[i])],
+        }
+        if self.config.estimate_bias:
+            info["bias_estimate"] = self.est[i, 6:9].copy()
+            info["bias_covariance"] = self.cov[i, 6:9, 6:9].copy()
+        return info

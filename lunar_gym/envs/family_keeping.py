@@ -1,0 +1,196 @@
+"""The family-keeping environment: keep a spacecraft anywhere in a family of periodic orbits."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from lunar_gym.envs.core import OBS_SIZE, EnvConfig, Simulator, decode_observation
+from lunar_gym.envs.render import Renderer
+
+__all__ = ["FamilyKeepingEnv"]
+
+
+class FamilyKeepingEnv(gym.Env):
+    """
+    ## Description
+
+    A spacecraft near an Earth-Moon libration point must stay in a family of periodic orbits (Lyapunov,
+    halo or NRHO) of the circular restricted three-body problem, anywhere in the family rather than on
+    one reference orbit (Atallah & Servadio, AAS 25-623). Every step is one control interval
+    Ts = T0 / ``impulses_per_rev`` (T0: the period of the starting member): the agent gives an
+    impulse, the true state is propagated over Ts with fixed-step RK4 (``substeps`` substeps) under a
+    disturbance, an extended Kalman filter processes a range and line-of-sight measurement taken at
+    the end of the interval, and the family model P(chi, nu) gives the distance to the family.
+    Internally everything is nondimensional (LU, TU); ``info`` gives km, m/s and days where named so.
+
+    ## Action Space
+
+    ``Box(-1, 1, (3,), float32)``: the impulse dV = action * ``dv_max_mps`` per axis of the rotating
+    frame, applied at the start of the interval (values outside [-1, 1] are clipped; non-finite
+    actions raise ``ValueError``).
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (18,), float32)``, built from the filter's estimate (or the truth with
+    ``observation="truth"``), entries of order one:
+
+    | index | meaning | scale |
+    |-------|---------|-------|
+    | 0-2 | estimated position relative to the libration point | largest member radius about it |
+    | 3-5 | estimated velocity | largest member speed |
+    | 6-8 | estimated position minus the nearest family point | ``tube_radius_km`` |
+    | 9-11 | estimated velocity minus the family point's | ``dv_max_mps`` |
+    | 12 | chi of the nearest family point, mapped to [-1, 1] over the family | |
+    | 13-14 | cos nu, sin nu of that point | |
+    | 15 | filter position sigma (RMS per axis) | ``tube_radius_km`` |
+    | 16 | filter velocity sigma (RMS per axis) | ``dv_max_mps`` |
+    | 17 | elapsed fraction of the episode, mapped to [-1, 1] | |
+
+    :meth:`decode_observation` returns the estimated state (nondimensional) from an observation: a
+    model-based policy needs nothing else (the float32 rounding is below 10 m and 0.1 mm/s).
+
+    ## Rewards
+
+    ``r = -(d / distance_scale_km)^2 - dv_weight * |dV| / dv_scale_mps`` with d the position distance
+    of the TRUE state to the nearest family point in km (defaults: 10 km, 0.1 m/s, weight 1), so
+    returns are comparable between families. On termination the step also pays
+    ``(tube_radius_km / distance_scale_km)^2`` for the terminating step and each step left, more than
+    staying at the tube's edge would have cost.
+
+    ## Starting State
+
+    A family point with chi uniform in the family's range (less ``start_margin`` of it at each end)
+    and nu uniform, displaced by N(0, ``initial_position_sigma_km``^2) per axis in position and
+    N(0, ``initial_velocity_sigma_mps``^2) in velocity. The estimate is drawn from N(truth, P0) with
+    P0 = 1e-6 I6 (the paper's), then updated with one measurement set taken at t = 0.
+
+    ## Episode End
+
+    Terminated when the true distance to the family exceeds ``tube_radius_km``, on impact with the Moon
+    or the Earth, or when the nearest family point sits at an end of the family's chi range with the
+    state more than 5% of the tube radius away (left the family's range). Truncated after
+    ``revolutions * impulses_per_rev`` steps; ``info["is_success"]`` is then True.
+
+    ## Arguments
+
+    ``gym.make("lunar_gym/FamilyKeeping-v0", family="L2_halo_south", ...)`` takes:
+
+    * ``family`` (str, ``L2_halo_south``): a catalogue name (``lunar_gym.families()``).
+    * ``revolutions`` (10), ``impulses_per_rev`` (20), ``substeps`` (50 RK4 substeps per interval).
+    * ``dv_max_mps`` (1.0 m/s per axis).
+    * ``disturbance`` (``"paper"``: white acceleration of 2.7e-6 m/s^2 per axis held over each
+      substep; also ``"paper_biased"``, ``"srp"``, ``"sun"``, ``"none"`` or a
+      :class:`lunar_gym.perturbations.Disturbance`).
+    * ``observation`` (``"estimate"`` or ``"truth"``), ``navigation`` (True: the EKF runs; False: the
+      estimate is the truth), ``observer`` (``"moon"``, ``"earth"`` or a point in LU),
+      ``range_sigma_km`` (1 km), ``los_sigma_arcsec`` (10 arcsec), ``estimate_bias`` (False: a
+      6-state EKF; True: 9 states with a constant acceleration bias, reported in ``info``).
+    * ``initial_position_sigma_km`` (10 km), ``initial_velocity_sigma_mps`` (0.01 m/s).
+    * ``tube_radius_km`` (100 km), ``distance_scale_km`` (10 km), ``dv_scale_mps`` (0.1 m/s),
+      ``dv_weight`` (1), ``start_margin`` (0.05).
+    * ``render_mode``: ``"rgb_array"`` (a uint8 frame: the trajectory so far against the family in
+      the xy, xz and yz projections) or ``"human"`` (the same in a matplotlib window).
+
+    ``info`` holds ``true_state`` and ``estimate`` (6 nondimensional numbers each), ``covariance``
+    (6 x 6), ``chi``, ``nu``, ``distance_km``, ``dv_mps``, ``dv_total_mps``, ``time_days``, ``nees``,
+    ``nis``, ``termination`` (reason, or "") and, at the end of an episode, ``is_success``.
+
+    ## Version History
+
+    * v0: initial version.
+
+    ## Example
+
+    >>> import gymnasium as gym
+    >>> import lunar_gym
+    >>> env = gym.make("lunar_gym/L2Halo-v0")
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, round(info["distance_km"]) < 100
+    ((18,), True)
+    >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got "
+                f"{render_mode!r}"
+            )
+        unknown = set(kwargs) - set(EnvConfig.__dataclass_fields__)
+        if unknown:
+            raise ValueError(
+                f"unknown argument(s) {sorted(unknown)}; valid: {sorted(EnvConfig.__dataclass_fields__)}"
+            )
+        self.config = EnvConfig(**kwargs)
+        self.render_mode = render_mode
+        self._sim = Simulator(self.config, 1)
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
+        self._renderer = Renderer(self._sim.model, render_mode) if render_mode else None
+        self._started = False
+
+    @property
+    def model(self):
+        """The family model (:class:`lunar_gym.FamilyModel`) the env keeps the spacecraft in."""
+        return self._sim.model
+
+    @property
+    def system(self):
+        return self._sim.system
+
+    @property
+    def control_interval(self) -> float:
+        """Ts of the current episode, TU."""
+        return float(self._sim.dt[0])
+
+    def decode_observation(self, obs) -> np.ndarray:
+        """The estimated state (6,) (nondimensional) encoded in an observation."""
+        return decode_observation(obs, self._sim.model, self._sim.scales)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        sim = self._sim
+        sim._rngs = [self.np_random]
+        sim.reset_rows([0], sim._rngs)
+        self._started = True
+        if self._renderer is not None:
+            self._renderer.start(sim.truth[0], sim.est[0, :6])
+            if self.render_mode == "human":
+                self._renderer.show()
+        return sim.observations()[0], sim.info_row(0)
+
+    def step(self, action):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 3 finite numbers, got {action!r}")
+        sim = self._sim
+        reward, terminated, truncated = sim.step(a[None])
+        obs = sim.observations()[0]
+        info = sim.info_row(0)
+        if terminated[0] or truncated[0]:
+            info["is_success"] = bool(truncated[0])
+        if self._renderer is not None:
+            self._renderer.add(sim.truth[0], sim.est[0, :6])
+            if self.render_mode == "human":
+                self._renderer.show()
+        return obs, float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def render(self):
+        if self._renderer is None:
+            return None
+        if self.render_mode == "rgb_array":
+            return self._renderer.frame()
+        self._renderer.show()
+        return None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()

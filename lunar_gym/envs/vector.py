@@ -1,0 +1,100 @@
+"""The native vector env: N family-keeping episodes advanced together by one :class:`Simulator`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from lunar_gym.envs.core import OBS_SIZE, EnvConfig, Simulator, decode_observation
+
+__all__ = ["FamilyKeepingVectorEnv"]
+
+
+class FamilyKeepingVectorEnv(VectorEnv):
+    """``num_envs`` copies of :class:`~lunar_gym.envs.FamilyKeepingEnv` in one batch.
+
+    Made by ``gym.make_vec(id, num_envs, vectorization_mode="vector_entry_point", **kwargs)`` with the
+    same arguments as the single env (no rendering). Sub-env i is seeded ``seed + i`` (or from a
+    list of seeds) and draws only from its own generator, so with the same seeds it reproduces
+    ``num_envs`` single envs bit for bit. Autoreset is ``NEXT_STEP`` (Gymnasium's default): the step
+    after an episode ends resets that sub-env and returns its first observation with reward 0.
+    ``infos`` are dicts of arrays (one entry per sub-env) with the single env's keys.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs: Any):
+        if render_mode is not None:
+            raise ValueError("the vector env does not render; use the single env for frames")
+        unknown = set(kwargs) - set(EnvConfig.__dataclass_fields__)
+        if unknown:
+            raise ValueError(
+                f"unknown argument(s) {sorted(unknown)}; valid: {sorted(EnvConfig.__dataclass_fields__)}"
+            )
+        self.config = EnvConfig(**kwargs)
+        self.num_envs = int(num_envs)
+        self._sim = Simulator(self.config, self.num_envs)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.render_mode = None
+        self._rngs = [seeding.np_random()[0] for _ in range(self.num_envs)]
+        self._sim._rngs = self._rngs
+        self._needs_reset = np.ones(self.num_envs, dtype=bool)
+
+    @property
+    def model(self):
+        return self._sim.model
+
+    def decode_observation(self, obs) -> np.ndarray:
+        """Estimated states (N, 6) from a batch of observations."""
+        return decode_observation(obs, self._sim.model, self._sim.scales)
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            seeds = (
+                [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+            )
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed must be an int or {self.num_envs} ints, got {seed!r}")
+            self._rngs[:] = [seeding.np_random(s)[0] for s in seeds]
+        self._sim.reset_rows(range(self.num_envs), self._rngs)
+        self._needs_reset[:] = False
+        return self._sim.observations(), self._infos(np.arange(self.num_envs))
+
+    def step(self, actions):
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, 3) or not np.all(np.isfinite(a)):
+            raise ValueError(
+                f"actions must be finite with shape ({self.num_envs}, 3), got {a.shape}"
+            )
+        sim = self._sim
+        resetting = np.flatnonzero(self._needs_reset)
+        reward, terminated, truncated = sim.step(a, active=~self._needs_reset)
+        if resetting.size:  # NEXT_STEP autoreset: these rows start afresh instead
+            sim.reset_rows(resetting, self._rngs)
+            reward[resetting] = 0.0
+            terminated[resetting] = False
+            truncated[resetting] = False
+        infos = self._infos(np.arange(self.num_envs))
+        done = terminated | truncated
+        if done.any():
+            infos["is_success"] = truncated.copy()
+            infos["_is_success"] = done.copy()
+        self._needs_reset = done
+        return sim.observations(), reward, terminated, truncated, infos
+
+    def _infos(self, rows) -> dict:
+        rows_info = [self._sim.info_row(i) for i in rows]
+        out: dict = {}
+        for key in rows_info[0]:
+            vals = [r[key] for r in rows_info]
+            out[key] = np.array(vals, dtype=object if key == "termination" else None)
+            out["_" + key] = np.ones(len(rows), dtype=bool)
+        return out

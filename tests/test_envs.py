@@ -1,0 +1,192 @@
+"""Every registered environment: API conformance, determinism, pickling, rendering, vectorisation."""
+
+import multiprocessing
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import lunar_gym  # noqa: F401  (registers the ids)
+from lunar_gym.envs import ENV_IDS, FamilyKeepingEnv
+
+IDS = sorted(ENV_IDS)
+FAST = {"revolutions": 1}
+
+
+def _rollout(env, seed, steps=15, policy=None):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        a = rng.uniform(-0.01, 0.01, 3).astype(np.float32) if policy is None else policy(obs)
+        obs, r, term, trunc, info = env.step(a)
+        out.append(np.concatenate([obs, [r, term, trunc]]))
+        if term or trunc:
+            break
+    return np.concatenate(out), info
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_env_checker(env_id):
+    env = gym.make(env_id, **FAST)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_stable_baselines3_env_checker(env_id):
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make(env_id, **FAST)
+    sb3.check_env(env.unwrapped, warn=True)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_same_bits(env_id):
+    a, info_a = _rollout(gym.make(env_id, **FAST), seed=3)
+    b, info_b = _rollout(gym.make(env_id, **FAST), seed=3)
+    c, _ = _rollout(gym.make(env_id, **FAST), seed=4)
+    assert np.array_equal(a, b) and np.array_equal(info_a["true_state"], info_b["true_state"])
+    assert not np.array_equal(a[:18], c[:18])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pickle_and_spec_round_trip(env_id):
+    env = gym.make(env_id, **FAST)
+    env.reset(seed=1)
+    clone = pickle.loads(pickle.dumps(env))
+    a = env.step(np.zeros(3, np.float32))
+    b = clone.step(np.zeros(3, np.float32))
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+    spec = gym.spec(env_id)
+    again = gym.make(gym.envs.registration.EnvSpec.from_json(env.spec.to_json()))
+    assert again.spec.id == spec.id and again.spec.kwargs == env.spec.kwargs
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_zero_impulses_leave_the_tube_within_a_few_revolutions(env_id):
+    env = gym.make(env_id, revolutions=5)
+    for seed in range(3):
+        env.reset(seed=seed)
+        for _ in range(5 * 20):
+            _, _, term, trunc, info = env.step(np.zeros(3, np.float32))
+            if term or trunc:
+                break
+        assert term and info["termination"] == "left_tube", (seed, info["termination"])
+        assert info["is_success"] is False
+
+
+def test_render_modes(monkeypatch):
+    env = gym.make("lunar_gym/L2Halo-v0", render_mode="rgb_array", **FAST)
+    env.reset(seed=0)
+    env.step(np.zeros(3, np.float32))
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.std() > 5  # something was drawn
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    human = gym.make("lunar_gym/L2Halo-v0", render_mode="human", **FAST)
+    human.reset(seed=0)
+    human.step(np.zeros(3, np.float32))
+    assert human.render() is None
+    human.close()
+    with pytest.raises(ValueError, match="render_mode"):
+        FamilyKeepingEnv(render_mode="ascii")
+
+
+def test_vector_env_matches_single_envs_bit_for_bit():
+    n = 3
+    venv = gym.make_vec(
+        "lunar_gym/L2Halo-v0", num_envs=n, vectorization_mode="vector_entry_point", revolutions=0.5
+    )
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    singles = [gym.make("lunar_gym/L2Halo-v0", revolutions=0.5) for _ in range(n)]
+    obs_v, _ = venv.reset(seed=10)
+    obs_s = [e.reset(seed=10 + i)[0] for i, e in enumerate(singles)]
+    assert np.array_equal(obs_v, np.stack(obs_s))
+    rng = np.random.default_rng(0)
+    done = np.zeros(n, dtype=bool)
+    for _ in range(14):  # past the end of the 10-step episodes: exercises the autoreset
+        acts = rng.uniform(-0.02, 0.02, (n, 3)).astype(np.float32)
+        ov, rv, tv, trv, infos = venv.step(acts)
+        for i, e in enumerate(singles):
+            if done[i]:
+                o, _ = e.reset()
+                r, t, tr = 0.0, False, False
+            else:
+                o, r, t, tr, info = e.step(acts[i])
+                assert np.array_equal(infos["true_state"][i], info["true_state"])
+            assert np.array_equal(ov[i], o) and rv[i] == r and tv[i] == t and trv[i] == tr
+        done = tv | trv
+
+
+def _make_async():
+    return gym.make("lunar_gym:lunar_gym/L1Halo-v0", **FAST)
+
+
+def test_async_vector_env_with_spawn():
+    ctx = multiprocessing.get_context("spawn")
+    venv = gym.vector.AsyncVectorEnv([_make_async, _make_async], context="spawn")
+    try:
+        obs, _ = venv.reset(seed=0)
+        obs2, r, term, trunc, infos = venv.step(np.zeros((2, 3), np.float32))
+        assert obs.shape == (2, 18) and np.all(np.isfinite(obs2)) and r.shape == (2,)
+    finally:
+        venv.close()
+    del ctx
+
+
+def test_registration_is_idempotent_and_ids_work_from_a_fresh_process():
+    import subprocess
+    import sys
+
+    lunar_gym.envs.register_envs()
+    code = (
+        "import gymnasium as gym; e = gym.make('lunar_gym:lunar_gym/L2NRHO-v0', revolutions=1);"
+        "o, i = e.reset(seed=0); print(o.shape, i['distance_km'] < 100)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "(18,) True"
+
+
+def test_decode_observation_recovers_the_estimate():
+    env = gym.make("lunar_gym/L2Halo-v0", **FAST)
+    obs, info = env.reset(seed=5)
+    x = env.unwrapped.decode_observation(obs)
+    s = env.unwrapped.system
+    assert s.to_km(np.linalg.norm(x[:3] - info["estimate"][:3])) < 0.01
+    assert s.to_mps(np.linalg.norm(x[3:] - info["estimate"][3:])) < 1e-3
+    truth = gym.make("lunar_gym/L2Halo-v0", observation="truth", **FAST)
+    obs, info = truth.reset(seed=5)
+    assert (
+        s.to_km(
+            np.linalg.norm(truth.unwrapped.decode_observation(obs)[:3] - info["true_state"][:3])
+        )
+        < 0.01
+    )
+
+
+def test_nothing_non_finite_leaves_step_and_bad_input_is_rejected():
+    env = gym.make("lunar_gym/L2Halo-v0", **FAST)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0, 0], np.float32))
+    obs, r, *_ = env.step(np.array([5.0, -5.0, 5.0], np.float32))  # clipped, finite
+    assert np.all(np.isfinite(obs)) and np.isfinite(r)
+    bad = [
+        ({"family": "L3_halo"}, "L2_halo_south"),
+        ({"revolutions": 0}, "revolutions"),
+        ({"impulses_per_rev": 2.5}, "impulses_per_rev"),
+        ({"substeps": 0}, "substeps"),
+        ({"dv_max_mps": -1}, "dv_max_mps"),
+        ({"disturbance": "storm"}, "paper_biased"),
+        ({"observation": "oracle"}, "observation"),
+        ({"tube_radius_km": 5, "initial_position_sigma_km": 10}, "tube_radius_km"),
+        ({"range_sigma_km": float("nan")}, "range_sigma_km"),
+        ({"observer": "mars"}, "observer"),
+        ({"navigation": "yes"}, "navigation"),
+        ({"speed": 3}, "unknown argument"),
+    ]
+    for kwargs, match in bad:
+        with pytest.raises(ValueError, match=match):
+            FamilyKeepingEnv(**kwargs)

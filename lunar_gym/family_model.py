@@ -178,13 +178,13 @@ def _wrap(nu):
 
 
 @numba.njit(cache=True, fastmath={"reassoc", "contract"})
-def _contract(b, coef_t, start, n, out, row):
-    """out[row, j] = sum_t b[t] coef_t[j, start + t] for t < n: six dot products, vectorised.
+def _contract(b, coef_t, start, n, out, row, ncomp):
+    """out[row, j] = sum_t b[t] coef_t[j, start + t] for t < n, j < ncomp: dot products, vectorised.
 
     Unsigned indices spare the negative-index checks that would stop the vectorisation.
     """
     first = np.uint64(start)
-    for j in range(6):
+    for j in range(ncomp):
         acc = 0.0
         for t in range(np.uint64(n)):
             acc += b[t] * coef_t[j, first + t]
@@ -227,11 +227,12 @@ def _scratch(model):
 
 
 @numba.njit(cache=True)
-def _evaluate_point(model, j, chi, nu, order, scratch):
+def _evaluate_point(model, j, chi, nu, order, scratch, ncomp):
     """P and its derivatives in piece j at (chi, nu), into scratch[7] (6 x 6).
 
     Row 0 = X; order >= 1 adds rows 1 = dX/dchi and 2 = dX/dnu; order 2 adds rows 3 = d2X/dchi2,
-    4 = d2X/dchi dnu, 5 = d2X/dnu2.
+    4 = d2X/dchi dnu, 5 = d2X/dnu2. Only the first ``ncomp`` state components are computed (3: the
+    position, all a position-only projection needs).
     """
     centre, half, offsets, cheb_index, trig_index = model[1], model[2], model[3], model[4], model[5]
     coef_t, n_cheb, n_trig = model[6], model[7], model[8]
@@ -245,7 +246,7 @@ def _evaluate_point(model, j, chi, nu, order, scratch):
     s = (chi - centre[j]) / h
     _basis_tables(s, math.cos(nu), math.sin(nu), cheb, trig, nc, nf)
     _basis_vector(cheb, trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 0)
+    _contract(b, coef_t, start, nt, out, 0, ncomp)
     if order < 1:
         return
     _cheb_derivative(s, cheb, dcheb, nc, 1)
@@ -254,10 +255,10 @@ def _evaluate_point(model, j, chi, nu, order, scratch):
         dtrig[f] = -k * trig[f + 1]
         dtrig[f + 1] = k * trig[f]
     _basis_vector(dcheb, trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 1)
+    _contract(b, coef_t, start, nt, out, 1, ncomp)
     _basis_vector(cheb, dtrig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 2)
-    for i in range(6):
+    _contract(b, coef_t, start, nt, out, 2, ncomp)
+    for i in range(ncomp):
         out[1, i] /= h
     if order < 2:
         return
@@ -266,12 +267,12 @@ def _evaluate_point(model, j, chi, nu, order, scratch):
         k = f // 2
         d2trig[f] = -k * k * trig[f]
     _basis_vector(d2cheb, trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 3)
+    _contract(b, coef_t, start, nt, out, 3, ncomp)
     _basis_vector(dcheb, dtrig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 4)
+    _contract(b, coef_t, start, nt, out, 4, ncomp)
     _basis_vector(cheb, d2trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 5)
-    for i in range(6):
+    _contract(b, coef_t, start, nt, out, 5, ncomp)
+    for i in range(ncomp):
         out[3, i] /= h * h
         out[4, i] /= h
 
@@ -283,7 +284,7 @@ def _evaluate_rows(model, chi, nu, order, i0, i1, out):
     res = scratch[7]
     rows = out.shape[1]
     for i in range(i0, i1):
-        _evaluate_point(model, _piece_of(model[0], chi[i]), chi[i], _wrap(nu[i]), order, scratch)
+        _evaluate_point(model, _piece_of(model[0], chi[i]), chi[i], _wrap(nu[i]), order, scratch, 6)
         for r in range(rows):
             for c in range(6):
                 out[i, r, c] = res[r, c]
@@ -307,18 +308,18 @@ def _design_kernel(s, nu, cheb_index, trig_index, n_cheb, n_trig, out):
 
 
 @numba.njit(cache=True)
-def _objective(model, j, chi, nu, x, w, scratch):
-    _evaluate_point(model, j, chi, nu, 0, scratch)
+def _objective(model, j, chi, nu, x, w, scratch, ncomp):
+    _evaluate_point(model, j, chi, nu, 0, scratch, ncomp)
     res = scratch[7]
     f = 0.0
-    for i in range(6):
+    for i in range(ncomp):
         r = w[i] * (x[i] - res[0, i])
         f += r * r
     return 0.5 * f
 
 
 @numba.njit(cache=True)
-def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch):
+def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp):
     """Minimise f = |W (x - P_j(chi, nu))|^2 / 2 over chi in piece j's closed interval and nu.
 
     Newton's method (Gauss-Newton where the Hessian is not positive definite), steps clamped in chi
@@ -337,7 +338,7 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch):
     active = 0
     f = 0.0
     for _ in range(max_iter):
-        _evaluate_point(model, j, chi, nu, 2, scratch)
+        _evaluate_point(model, j, chi, nu, 2, scratch, ncomp)
         f = 0.0
         gc = 0.0
         gn = 0.0
@@ -347,7 +348,7 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch):
         scc = 0.0
         scn = 0.0
         snn = 0.0
-        for i in range(6):
+        for i in range(ncomp):
             wi = w[i]
             r = wi * (x[i] - res[0, i])
             a = wi * res[1, i]
@@ -405,7 +406,7 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch):
         for _ in range(_MAX_HALVINGS):
             chi_t = min(max(chi + t * dchi, lo), hi)
             nu_t = nu + t * dnu
-            f_t = _objective(model, j, chi_t, nu_t, x, w, scratch)
+            f_t = _objective(model, j, chi_t, nu_t, x, w, scratch, ncomp)
             if f_t <= f + _ARMIJO * (gc * (chi_t - chi) + gn * (nu_t - nu)) + slack:
                 accepted = True
                 break
@@ -414,7 +415,7 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch):
             break
         chi = chi_t
         nu = _wrap(nu_t)
-    return chi, nu, _objective(model, j, chi, nu, x, w, scratch), converged, active
+    return chi, nu, _objective(model, j, chi, nu, x, w, scratch, ncomp), converged, active
 
 
 @numba.njit(cache=True)
@@ -430,8 +431,11 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
     """
     bounds = model[0]
     n_pieces = bounds.shape[0] - 1
+    ncomp = 3 if w[3] == 0.0 and w[4] == 0.0 and w[5] == 0.0 else 6
     j = _piece_of(bounds, chi0)
-    chi, nu, f, conv, active = _solve_piece(model, j, chi0, nu0, x, w, tol, max_iter, scratch)
+    chi, nu, f, conv, active = _solve_piece(
+        model, j, chi0, nu0, x, w, tol, max_iter, scratch, ncomp
+    )
     best_chi, best_nu, best_f, best_conv, best_j = chi, nu, f, conv, j
     first = j
     last = j
@@ -441,7 +445,9 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
         first = min(first, j)
         last = max(last, j)
         chi = bounds[j] if step == 1 else bounds[j + 1]
-        chi, nu, f, conv, active = _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch)
+        chi, nu, f, conv, active = _solve_piece(
+            model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp
+        )
         if f < best_f:
             best_chi, best_nu, best_f, best_conv, best_j = chi, nu, f, conv, j
     jb = best_j
@@ -452,7 +458,7 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
         if k < first or k > last:
             if 0 <= k < n_pieces and abs(chi_b - bounds[max(k, jb)]) <= band:
                 chi, nu, f, conv, active = _solve_piece(
-                    model, k, bounds[max(k, jb)], nu_b, x, w, tol, max_iter, scratch
+                    model, k, bounds[max(k, jb)], nu_b, x, w, tol, max_iter, scratch, ncomp
                 )
                 if f < best_f:
                     best_chi, best_nu, best_f, best_conv, best_j = chi, nu, f, conv, k
@@ -494,7 +500,7 @@ def _project_rows(
         out_cn[i, 1] = nu
         out_piece[i] = j
         out_conv[i] = conv
-        _evaluate_point(model, j, chi, nu, 0, scratch)
+        _evaluate_point(model, j, chi, nu, 0, scratch, 6)
         dr = 0.0
         dv = 0.0
         for k in range(6):

@@ -18,8 +18,9 @@ azimuth and elevation at the poles)::
     H        = [[u^T, 0], [e1^T (I - u u^T) / rho, 0], [e2^T (I - u u^T) / rho, 0]]
     R        = diag(sigma_rho^2, sigma_theta^2, sigma_theta^2)
 
-The basis is built deterministically by :func:`tangent_basis`: from the coordinate axis least aligned
-with u, Gram-Schmidt against u, then e2 = u x e1, so (e1, e2, u) is right-handed.
+The basis is built deterministically by :func:`tangent_basis`: e1 is the z axis projected on the
+tangent plane and normalised (the x axis instead within 25.8 degrees of the poles, |u_z| >= 0.9), and
+e2 = u x e1, so (e1, e2, u) is right-handed.
 
 Filter
 ------
@@ -46,7 +47,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from lunar_gym.dynamics import _axpy_stage, _var_stage
+from lunar_gym.dynamics import _acc, _hess
 from lunar_gym.system import CR3BPSystem
 
 __all__ = ["MeasurementModel", "EKF", "tangent_basis", "nees", "OBSERVERS"]
@@ -60,6 +61,8 @@ _ARCSEC = math.pi / 648_000.0
 # tolerances of the boundary checks on caller-supplied arrays
 _SYM_RTOL = 1e-8  # |P_ij - P_ji| <= _SYM_RTOL sqrt(P_ii P_jj)
 _UNIT_TOL = 1e-9  # | |u_meas| - 1 |
+# the tangent basis is built from the z axis, or from the x axis where |u_z| >= _POLE_UZ
+_POLE_UZ = 0.9
 
 # status codes written by the kernels (0 = fine); messages in _STATUS
 _BAD_X, _BAD_P, _NOT_PD, _BAD_Z, _BAD_Z_GEOM, _AT_OBSERVER, _S_NOT_PD, _NONFINITE_OUT = range(1, 9)
@@ -91,22 +94,21 @@ _N_PRM = 9
 # ------------------------------------------------------------------------------- scalar kernels
 @numba.njit(cache=True, inline="always")
 def _basis(u0, u1, u2):
-    """Tangent basis (e1, e2) at the unit vector u, from the axis least aligned with u."""
-    a0, a1, a2 = abs(u0), abs(u1), abs(u2)
-    if a0 <= a1 and a0 <= a2:
-        c = u0
-        e0, e1, e2 = 1.0 - c * u0, -c * u1, -c * u2
-    elif a1 <= a2:
-        c = u1
-        e0, e1, e2 = -c * u0, 1.0 - c * u1, -c * u2
+    """Tangent basis (e1, e2) at the unit vector u: e1 from the z axis, or the x axis near the poles.
+
+    e1 = unit(a - (a . u) u) with a = z unless |u_z| >= _POLE_UZ, then a = x; e2 = u x e1. Each branch is
+    smooth (|a - (a . u) u| >= 0.43), so the basis is smooth everywhere except across the cone
+    |u_z| = _POLE_UZ, where it turns by a fixed rotation -- harmless, since residual and H always use
+    the same basis.
+    """
+    if abs(u2) < _POLE_UZ:
+        e0, e1, e2 = -u2 * u0, -u2 * u1, 1.0 - u2 * u2
     else:
-        c = u2
-        e0, e1, e2 = -c * u0, -c * u1, 1.0 - c * u2
+        e0, e1, e2 = 1.0 - u0 * u0, -u0 * u1, -u0 * u2
     inv = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
     e0 *= inv
     e1 *= inv
     e2 *= inv
-    # e2 = u x e1
     f0 = u1 * e2 - u2 * e1
     f1 = u2 * e0 - u0 * e2
     f2 = u0 * e1 - u1 * e0
@@ -115,7 +117,10 @@ def _basis(u0, u1, u2):
 
 @numba.njit(cache=True, inline="always")
 def _geometry(x, o, hp):
-    """Predicted range and H's position block (3 x 3) into hp; returns rho (0.0 at the observer)."""
+    """Predicted range; into hp (5 x 3) H's position block (rows 0-2) and e1, e2 (rows 3-4).
+
+    Returns rho, or 0.0 when x is at the observer (hp then untouched).
+    """
     d0, d1, d2 = x[0] - o[0], x[1] - o[1], x[2] - o[2]
     rho = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     if not rho > 0.0:
@@ -123,21 +128,22 @@ def _geometry(x, o, hp):
     u0, u1, u2 = d0 / rho, d1 / rho, d2 / rho
     e0, e1, e2, f0, f1, f2 = _basis(u0, u1, u2)
     hp[0, 0], hp[0, 1], hp[0, 2] = u0, u1, u2
-    # e^T (I - u u^T) / rho, with the projection written out (e is orthogonal to u to rounding)
+    # e^T (I - u u^T) / rho, the projection written out (e is orthogonal to u to rounding)
     pe = e0 * u0 + e1 * u1 + e2 * u2
     pf = f0 * u0 + f1 * u1 + f2 * u2
     hp[1, 0], hp[1, 1], hp[1, 2] = (e0 - pe * u0) / rho, (e1 - pe * u1) / rho, (e2 - pe * u2) / rho
     hp[2, 0], hp[2, 1], hp[2, 2] = (f0 - pf * u0) / rho, (f1 - pf * u1) / rho, (f2 - pf * u2) / rho
+    hp[3, 0], hp[3, 1], hp[3, 2] = e0, e1, e2
+    hp[4, 0], hp[4, 1], hp[4, 2] = f0, f1, f2
     return rho
 
 
 @numba.njit(cache=True, inline="always")
 def _innovation(z, rho, hp, y):
-    """Residual [rho_meas - rho, e1 . u_meas, e2 . u_meas] into y, with hp from :func:`_geometry`."""
+    """Residual [rho_meas - rho, e1 . u_meas, e2 . u_meas] into y, with rho, hp from _geometry."""
     y[0] = z[0] - rho
-    # rows 1, 2 of hp are e1 / rho, e2 / rho (projected): scale back by rho
-    y[1] = rho * (hp[1, 0] * z[1] + hp[1, 1] * z[2] + hp[1, 2] * z[3])
-    y[2] = rho * (hp[2, 0] * z[1] + hp[2, 1] * z[2] + hp[2, 2] * z[3])
+    y[1] = hp[3, 0] * z[1] + hp[3, 1] * z[2] + hp[3, 2] * z[3]
+    y[2] = hp[4, 0] * z[1] + hp[4, 1] * z[2] + hp[4, 2] * z[3]
 
 
 @numba.njit(cache=True, inline="always")
@@ -170,77 +176,131 @@ def _cholesky_ok(a, n, work):
     return True
 
 
-@numba.njit(cache=True, inline="always")
-def _substep_stm(x, h, mu, ex, ey, ez, phi, xt, pt, kx, kp):
-    """One RK4 substep of the state (in place) and its sensitivities [Phi_k | G_k] into phi (6 x 9).
+# Initial sensitivities of one substep: rows 0-5 are [I6 | 0] (the STM columns, then the three
+# acceleration columns), rows 6-8 the unit acceleration forcing the velocity rows of columns 6-8.
+_SENS_INIT = np.zeros((9, 9))
+_SENS_INIT[:6, :6] = np.eye(6)
+_SENS_INIT[6:, 6:] = np.eye(3)
 
-    Exactly the arithmetic of ``dynamics._rk4_stm_core(x, h, 1, mu, [[ex, ey, ez]], ...)`` (same stage
-    functions, same order; a test holds them bitwise equal) without its per-call allocations, which
-    cost more than the arithmetic at 50 substeps. kx is (4, 6), kp is (4, 6, 9) workspace.
+
+@numba.njit(cache=True, inline="always")
+def _substep_stm(x, h, mu, ex, ey, ez, phi):
+    """One RK4 substep of x (6, in place) with [Phi_k | G_k] (6 x 9) into phi.
+
+    G_k is the sensitivity to the acceleration (ex, ey, ez) held over the substep. The arithmetic is
+    that of ``dynamics._rk4_stm_core(x, h, 1, mu, [[ex, ey, ez]], x_out, phi_out_6x9)`` -- the same
+    equations (``cr3bp_acceleration``, ``cr3bp_potential_hessian``), the same operations in the same
+    order, and a test holds the two bitwise equal -- rearranged for speed: the four stage states and
+    Hessians first, then each of the nine sensitivity columns through its four stages in registers,
+    with no allocation (the allocations of ``_rk4_stm_core`` cost more than its arithmetic at one
+    substep per call: 28 us against 6 us for 50 substeps).
     """
-    for i in range(6):
-        for j in range(9):
-            phi[i, j] = 0.0
-        phi[i, i] = 1.0
     hh = 0.5 * h
     h6 = h / 6.0
-    _var_stage(x, phi, mu, ex, ey, ez, kx[0], kp[0])
-    _axpy_stage(x, phi, hh, kx[0], kp[0], xt, pt)
-    _var_stage(xt, pt, mu, ex, ey, ez, kx[1], kp[1])
-    _axpy_stage(x, phi, hh, kx[1], kp[1], xt, pt)
-    _var_stage(xt, pt, mu, ex, ey, ez, kx[2], kp[2])
-    _axpy_stage(x, phi, h, kx[2], kp[2], xt, pt)
-    _var_stage(xt, pt, mu, ex, ey, ez, kx[3], kp[3])
-    for i in range(6):
-        x[i] += h6 * (kx[0, i] + 2.0 * (kx[1, i] + kx[2, i]) + kx[3, i])
-        for j in range(9):
-            phi[i, j] += h6 * (kp[0, i, j] + 2.0 * (kp[1, i, j] + kp[2, i, j]) + kp[3, i, j])
-
-
-@numba.njit(cache=True)
-def _substep_stm_batch(states, h, mu, acc, out_phi):
-    """Test hook: :func:`_substep_stm` on each row of states (in place), acc (m, 3)."""
-    xt = np.empty(6)
-    pt = np.empty((6, 9))
-    kx = np.empty((4, 6))
-    kp = np.empty((4, 6, 9))
-    for i in range(states.shape[0]):
-        _substep_stm(states[i], h, mu, acc[i, 0], acc[i, 1], acc[i, 2], out_phi[i], xt, pt, kx, kp)
+    x0, x1, x2, x3, x4, x5 = x[0], x[1], x[2], x[3], x[4], x[5]
+    ax, ay, az = _acc(x0, x1, x2, x3, x4, x5, mu)
+    a0, a1, a2, a3, a4, a5 = x3, x4, x5, ax + ex, ay + ey, az + ez
+    axx, ayy, azz, axy, axz, ayz = _hess(x0, x1, x2, mu)
+    t0, t1, t2 = x0 + hh * a0, x1 + hh * a1, x2 + hh * a2
+    t3, t4, t5 = x3 + hh * a3, x4 + hh * a4, x5 + hh * a5
+    ax, ay, az = _acc(t0, t1, t2, t3, t4, t5, mu)
+    b0, b1, b2, b3, b4, b5 = t3, t4, t5, ax + ex, ay + ey, az + ez
+    bxx, byy, bzz, bxy, bxz, byz = _hess(t0, t1, t2, mu)
+    t0, t1, t2 = x0 + hh * b0, x1 + hh * b1, x2 + hh * b2
+    t3, t4, t5 = x3 + hh * b3, x4 + hh * b4, x5 + hh * b5
+    ax, ay, az = _acc(t0, t1, t2, t3, t4, t5, mu)
+    c0, c1, c2, c3, c4, c5 = t3, t4, t5, ax + ex, ay + ey, az + ez
+    cxx, cyy, czz, cxy, cxz, cyz = _hess(t0, t1, t2, mu)
+    t0, t1, t2 = x0 + h * c0, x1 + h * c1, x2 + h * c2
+    t3, t4, t5 = x3 + h * c3, x4 + h * c4, x5 + h * c5
+    ax, ay, az = _acc(t0, t1, t2, t3, t4, t5, mu)
+    d0, d1, d2, d3, d4, d5 = t3, t4, t5, ax + ex, ay + ey, az + ez
+    dxx, dyy, dzz, dxy, dxz, dyz = _hess(t0, t1, t2, mu)
+    x[0] = x0 + h6 * (a0 + 2.0 * (b0 + c0) + d0)
+    x[1] = x1 + h6 * (a1 + 2.0 * (b1 + c1) + d1)
+    x[2] = x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2)
+    x[3] = x3 + h6 * (a3 + 2.0 * (b3 + c3) + d3)
+    x[4] = x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4)
+    x[5] = x5 + h6 * (a5 + 2.0 * (b5 + c5) + d5)
+    # each column p: k = A p + f, A = [[0, I], [U, 2 Omega]] at the stage, f the unit forcing
+    for j in range(9):
+        p0, p1, p2 = _SENS_INIT[0, j], _SENS_INIT[1, j], _SENS_INIT[2, j]
+        p3, p4, p5 = _SENS_INIT[3, j], _SENS_INIT[4, j], _SENS_INIT[5, j]
+        f3, f4, f5 = _SENS_INIT[6, j], _SENS_INIT[7, j], _SENS_INIT[8, j]
+        k10, k11, k12 = p3, p4, p5
+        k13 = axx * p0 + axy * p1 + axz * p2 + 2.0 * p4 + f3
+        k14 = axy * p0 + ayy * p1 + ayz * p2 - 2.0 * p3 + f4
+        k15 = axz * p0 + ayz * p1 + azz * p2 + f5
+        q0, q1, q2 = p0 + hh * k10, p1 + hh * k11, p2 + hh * k12
+        q3, q4, q5 = p3 + hh * k13, p4 + hh * k14, p5 + hh * k15
+        k20, k21, k22 = q3, q4, q5
+        k23 = bxx * q0 + bxy * q1 + bxz * q2 + 2.0 * q4 + f3
+        k24 = bxy * q0 + byy * q1 + byz * q2 - 2.0 * q3 + f4
+        k25 = bxz * q0 + byz * q1 + bzz * q2 + f5
+        q0, q1, q2 = p0 + hh * k20, p1 + hh * k21, p2 + hh * k22
+        q3, q4, q5 = p3 + hh * k23, p4 + hh * k24, p5 + hh * k25
+        k30, k31, k32 = q3, q4, q5
+        k33 = cxx * q0 + cxy * q1 + cxz * q2 + 2.0 * q4 + f3
+        k34 = cxy * q0 + cyy * q1 + cyz * q2 - 2.0 * q3 + f4
+        k35 = cxz * q0 + cyz * q1 + czz * q2 + f5
+        q0, q1, q2 = p0 + h * k30, p1 + h * k31, p2 + h * k32
+        q3, q4, q5 = p3 + h * k33, p4 + h * k34, p5 + h * k35
+        k40, k41, k42 = q3, q4, q5
+        k43 = dxx * q0 + dxy * q1 + dxz * q2 + 2.0 * q4 + f3
+        k44 = dxy * q0 + dyy * q1 + dyz * q2 - 2.0 * q3 + f4
+        k45 = dxz * q0 + dyz * q1 + dzz * q2 + f5
+        phi[0, j] = p0 + h6 * (k10 + 2.0 * (k20 + k30) + k40)
+        phi[1, j] = p1 + h6 * (k11 + 2.0 * (k21 + k31) + k41)
+        phi[2, j] = p2 + h6 * (k12 + 2.0 * (k22 + k32) + k42)
+        phi[3, j] = p3 + h6 * (k13 + 2.0 * (k23 + k33) + k43)
+        phi[4, j] = p4 + h6 * (k14 + 2.0 * (k24 + k34) + k44)
+        phi[5, j] = p5 + h6 * (k15 + 2.0 * (k25 + k35) + k45)
 
 
 # ---------------------------------------------------------------------------------- EKF kernel
 @numba.njit(cache=True, inline="always")
-def _predict(x, P, n, prm, nsub, phi, T, xt, pt, kx, kp):
-    """Time update over nsub substeps, x (n) and P (n x n) in place."""
-    mu, h, q, walk2 = prm[_I_MU], prm[_I_H], prm[_I_Q], prm[_I_WALK2]
+def _propagate_cov(P, n, phi, T, q, walk2):
+    """P <- F P F^T + process noise for one substep, F = phi[:, :n] (bias block: see module doc).
+
+    Called with a literal n (6 or 9) so that the inlined loops have constant trip counts.
+    """
+    for i in range(6):
+        for j in range(n):
+            s = 0.0
+            for m in range(n):
+                s += phi[i, m] * P[m, j]
+            T[i, j] = s
+    for i in range(6):
+        for j in range(i, 6):
+            s = 0.0
+            for m in range(n):
+                s += T[i, m] * phi[j, m]
+            g = phi[i, 6] * phi[j, 6] + phi[i, 7] * phi[j, 7] + phi[i, 8] * phi[j, 8]
+            v = s + q * g
+            P[i, j] = v
+            P[j, i] = v
+    if n == 9:
+        for i in range(6):
+            for c in range(6, 9):
+                P[i, c] = T[i, c]
+                P[c, i] = T[i, c]
+        for c in range(6, 9):
+            P[c, c] += walk2
+
+
+@numba.njit(cache=True, inline="always")
+def _predict(x, P, n, prm, h, nsub, phi, T):
+    """Time update over nsub substeps of length h, x (n) and P (n x n) in place."""
+    mu, q, walk2 = prm[_I_MU], prm[_I_Q], prm[_I_WALK2]
     ex = ey = ez = 0.0
     if n == 9:
         ex, ey, ez = x[6], x[7], x[8]
     for _ in range(nsub):
-        _substep_stm(x, h, mu, ex, ey, ez, phi, xt, pt, kx, kp)
-        # T = F P with F = phi[:, :n] (Phi_k, and G_k for the bias columns)
-        for i in range(6):
-            for j in range(n):
-                s = 0.0
-                for m in range(n):
-                    s += phi[i, m] * P[m, j]
-                T[i, j] = s
-        for i in range(6):
-            for j in range(i, 6):
-                s = 0.0
-                for m in range(n):
-                    s += T[i, m] * phi[j, m]
-                g = phi[i, 6] * phi[j, 6] + phi[i, 7] * phi[j, 7] + phi[i, 8] * phi[j, 8]
-                v = s + q * g
-                P[i, j] = v
-                P[j, i] = v
-        if n == 9:
-            for i in range(6):
-                for c in range(6, 9):
-                    P[i, c] = T[i, c]
-                    P[c, i] = T[i, c]
-            for c in range(6, 9):
-                P[c, c] += walk2
+        _substep_stm(x, h, mu, ex, ey, ez, phi)
+        if n == 6:
+            _propagate_cov(P, 6, phi, T, q, walk2)
+        else:
+            _propagate_cov(P, 9, phi, T, q, walk2)
 
 
 @numba.njit(cache=True, inline="always")
@@ -326,9 +386,12 @@ def _update(x, P, z, n, prm, hp, y, HP, KT, B, C):
     return 0, nis
 
 
-@numba.njit(cache=True)
-def _ekf_one(x, P, z, prm, nsub, mode, xo, Po):
-    """One filter call for one element: checks, predict and/or update; returns (status, NIS)."""
+@numba.njit(cache=True, error_model="numpy")
+def _ekf_one(x, P, z, prm, h, nsub, mode, xo, Po):
+    """One filter call for one element (substeps of length h): checks, predict and/or update.
+
+    Returns (status, NIS).
+    """
     n = x.shape[0]
     for i in range(n):
         if not math.isfinite(x[i]):
@@ -355,13 +418,9 @@ def _ekf_one(x, P, z, prm, nsub, mode, xo, Po):
     if mode & _MODE_PREDICT:
         phi = np.empty((6, 9))
         T = np.empty((6, 9))
-        xt = np.empty(6)
-        pt = np.empty((6, 9))
-        kx = np.empty((4, 6))
-        kp = np.empty((4, 6, 9))
-        _predict(xo, Po, n, prm, nsub, phi, T, xt, pt, kx, kp)
+        _predict(xo, Po, n, prm, h, nsub, phi, T)
     if mode & _MODE_UPDATE:
-        hp = np.empty((3, 3))
+        hp = np.empty((5, 3))
         y = np.empty(3)
         HP = np.empty((3, n))
         KT = np.empty((3, n))
@@ -377,19 +436,23 @@ def _ekf_one(x, P, z, prm, nsub, mode, xo, Po):
     return 0, nis
 
 
-@numba.njit(cache=True)
-def _ekf_serial(x, P, z, prm, nsub, mode, xo, Po, nis, status):
+@numba.njit(cache=True, error_model="numpy")
+def _ekf_serial(x, P, z, prm, hs, nsub, mode, xo, Po, nis, status):
+    """_ekf_one on every row; hs (N,) substep lengths per row, or (0,) for prm's."""
     code = 0
     for i in range(x.shape[0]):
-        status[i], nis[i] = _ekf_one(x[i], P[i], z[i], prm, nsub, mode, xo[i], Po[i])
+        h = hs[i] if hs.shape[0] > 0 else prm[_I_H]
+        status[i], nis[i] = _ekf_one(x[i], P[i], z[i], prm, h, nsub, mode, xo[i], Po[i])
         code = max(code, status[i])
     return code
 
 
-@numba.njit(cache=True, parallel=True)
-def _ekf_parallel(x, P, z, prm, nsub, mode, xo, Po, nis, status):
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _ekf_parallel(x, P, z, prm, hs, nsub, mode, xo, Po, nis, status):
+    """:func:`_ekf_serial` with the rows spread over threads (the same per-row function)."""
     for i in numba.prange(x.shape[0]):
-        status[i], nis[i] = _ekf_one(x[i], P[i], z[i], prm, nsub, mode, xo[i], Po[i])
+        h = hs[i] if hs.shape[0] > 0 else prm[_I_H]
+        status[i], nis[i] = _ekf_one(x[i], P[i], z[i], prm, h, nsub, mode, xo[i], Po[i])
     code = 0
     for i in range(x.shape[0]):
         code = max(code, status[i])
@@ -397,7 +460,7 @@ def _ekf_parallel(x, P, z, prm, nsub, mode, xo, Po, nis, status):
 
 
 # ------------------------------------------------------------------------ measurement kernels
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _measure_batch(truth, noise, o, sr, st, out):
     """Simulated z = [rho + sr n0, unit(u + st (n1 f1 + n2 f2))]; returns the first bad row or -1."""
     for i in range(truth.shape[0]):
@@ -419,10 +482,10 @@ def _measure_batch(truth, noise, o, sr, st, out):
     return -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _residual_jacobian_batch(states, z, o, res, jac):
     """Residuals (m, 3) (when z has rows) and H (m, 3, 6); returns the first bad row or -1."""
-    hp = np.empty((3, 3))
+    hp = np.empty((5, 3))
     y = np.empty(3)
     for i in range(states.shape[0]):
         rho = _geometry(states[i], o, hp)
@@ -458,12 +521,12 @@ def _positive(value, name: str, allow_zero: bool = False) -> float:
     return v
 
 
-def _batch(arr, name: str, width: int | tuple, tail: tuple = ()) -> np.ndarray:
-    """arr as a C-contiguous float64 array of shape (N, width) + tail (finiteness not checked)."""
+def _batch(arr, name: str, width: int | tuple) -> np.ndarray:
+    """arr as a C-contiguous float64 array of shape (N, width) (finiteness not checked)."""
     a = np.ascontiguousarray(arr, dtype=np.float64)
     widths = width if isinstance(width, tuple) else (width,)
-    if a.ndim != 2 + len(tail) or a.shape[1] not in widths or a.shape[2:] != tail:
-        want = " or ".join(f"(N, {w}{''.join(f', {t}' for t in tail)})" for w in widths)
+    if a.ndim != 2 or a.shape[1] not in widths:
+        want = " or ".join(f"(N, {w})" for w in widths)
         raise ValueError(f"{name} must have shape {want} (a batch; N = 1 for one), got {a.shape}")
     return a
 
@@ -486,9 +549,9 @@ def tangent_basis(u) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     e1, e2 : arrays (N, 3)
-        Orthonormal, orthogonal to u, (e1, e2, u) right-handed; e1 comes from the coordinate axis least
-        aligned with u (the first such axis on ties), so the basis is smooth away from those ties and
-        defined everywhere, poles included.
+        Orthonormal, orthogonal to u, (e1, e2, u) right-handed. e1 is the z axis projected on the
+        tangent plane and normalised ("north"), or the x axis where |u_z| >= 0.9; the basis is
+        defined and smooth everywhere, poles included, except across the cone |u_z| = 0.9.
     """
     a = _batch(u, "u", 3)
     _finite_rows(a, "u")
@@ -613,7 +676,7 @@ class MeasurementModel:
             self._at_observer(bad, "truth")
         return out
 
-    def _check_z(self, z, n_rows):
+    def _valid_z(self, z, n_rows):
         zz = _batch(z, "z", 4)
         if zz.shape[0] != n_rows:
             raise ValueError(f"z must have shape ({n_rows}, 4), got {zz.shape}")
@@ -640,7 +703,7 @@ class MeasurementModel:
             :func:`tangent_basis` at the predicted LOS.
         """
         s = self._states(states, "states")
-        zz = self._check_z(z, s.shape[0])
+        zz = self._valid_z(z, s.shape[0])
         res = np.empty((s.shape[0], 3))
         jac = np.empty((s.shape[0], 3, 6))
         bad = _residual_jacobian_batch(s, zz, self.observer_position, res, jac)
@@ -713,8 +776,10 @@ class EKF:
     ((1, 6), (1, 6, 6), (1,))
     """
 
-    #: Batches at least this large run the parallel kernel (same per-element code as the serial one).
-    parallel_threshold = 2
+    #: Batches at least this large run the parallel (prange) kernel; both kernels run the same
+    #: per-element function, so the choice never changes a bit. On 2 idle cores the parallel one
+    #: is 8% faster at N = 2 and 1.6x at N = 4, but loses badly when the cores are busy.
+    parallel_threshold = 4
 
     def __init__(
         self,
@@ -767,6 +832,7 @@ class EKF:
         prm[_I_OX : _I_OX + 3] = measurements.observer_position
         self._prm = prm
         self._no_z = np.zeros((1, 4))
+        self._no_dt = np.empty(0)
         log.debug(
             "EKF: %d states, dt %.4f days in %d substeps, accel sigma %.3g m/s^2, %r",
             self.n_states,
@@ -824,7 +890,7 @@ class EKF:
         return x0, self.initial_covariance(n)
 
     # -------------------------------------------------------------------------------- stepping
-    def _run(self, x, P, z, mode):
+    def _run(self, x, P, z, dt, mode):
         n = self.n_states
         xa = np.ascontiguousarray(x, dtype=np.float64)
         if xa.ndim != 2 or xa.shape[1] != n:
@@ -844,19 +910,26 @@ class EKF:
                 raise ValueError(
                     f"z must have shape ({m}, 4) ([range LU, LOS unit vector] per row), got {za.shape}"
                 )
+        if dt is None:
+            hs = self._no_dt
+        else:
+            d = np.asarray(dt, dtype=np.float64)
+            if d.shape not in ((), (m,)) or not np.all(np.isfinite(d) & (d > 0)):
+                raise ValueError(f"dt must be finite and > 0 (TU), a number or ({m},), got {dt!r}")
+            hs = np.full(m, d) / self.substeps
         xo = np.empty_like(xa)
         Po = np.empty_like(Pa)
         nis = np.empty(m)
         status = np.empty(m, dtype=np.int64)
         kernel = _ekf_parallel if m >= self.parallel_threshold else _ekf_serial
-        if kernel(xa, Pa, za, self._prm, self.substeps, mode, xo, Po, nis, status):
+        if kernel(xa, Pa, za, self._prm, hs, self.substeps, mode, xo, Po, nis, status):
             rows = np.flatnonzero(status)
             code = int(status[rows[0]])
             exc, msg = _STATUS[code]
             raise exc(f"{msg}; row(s) {rows[:5].tolist()}")
         return xo, Po, nis
 
-    def step(self, x, P, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, x, P, z, dt=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Predict over one interval, then update with the measurements taken at its end.
 
         Parameters
@@ -867,6 +940,9 @@ class EKF:
             Their covariances (symmetric positive definite).
         z : array (N, 4)
             Measurements at the end of the interval, ``[range (LU), LOS unit vector]``.
+        dt : float or array (N,), optional
+            Interval length per row, TU (default the constructor's ``dt``), e.g. for envs on orbits
+            of different periods in one batch; always ``substeps`` substeps.
 
         Returns
         -------
@@ -877,16 +953,19 @@ class EKF:
         nis : array (N,)
             Normalised innovation squared, 3 degrees of freedom.
         """
-        return self._run(x, P, z, _MODE_STEP)
+        return self._run(x, P, z, dt, _MODE_STEP)
 
-    def predict(self, x, P) -> tuple[np.ndarray, np.ndarray]:
-        """Time update over one interval ``dt``: returns (x (N, n_states), P (N, n_states, n_states))."""
-        xo, Po, _ = self._run(x, P, None, _MODE_PREDICT)
+    def predict(self, x, P, dt=None) -> tuple[np.ndarray, np.ndarray]:
+        """Time update over one interval (``dt`` as in :meth:`step`).
+
+        Returns (x (N, n_states), P (N, n_states, n_states)).
+        """
+        xo, Po, _ = self._run(x, P, None, dt, _MODE_PREDICT)
         return xo, Po
 
     def update(self, x, P, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Measurement update only (no propagation): returns (x, P, nis) as :meth:`step`."""
-        return self._run(x, P, z, _MODE_UPDATE)
+        return self._run(x, P, z, None, _MODE_UPDATE)
 
 
 def nees(x_est, P, truth) -> np.ndarray:

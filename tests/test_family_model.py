@@ -265,7 +265,16 @@ def test_newton_converges_quadratically(tensor_model):
     w = np.array([1.0, 1, 1, 0, 0, 0])
     for i in range(2):
         c, n, _, conv, _ = _solve_piece(
-            m._packed, 0, chi[i] + 1e-3, nu[i] - 1e-3, states[i], w, 1e-12, 6, _scratch(m._packed)
+            m._packed,
+            0,
+            chi[i] + 1e-3,
+            nu[i] - 1e-3,
+            states[i],
+            w,
+            1e-12,
+            6,
+            _scratch(m._packed),
+            3,
         )
         assert conv and abs(c - chi[i]) < 1e-12 and abs(n - nu[i]) < 1e-12
 

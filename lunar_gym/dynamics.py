@@ -298,18 +298,26 @@ def _rk4_stm_core(s, h, n, mu, acc, out_x, out_phi):
     out_phi[:, :] = phi
 
 
-@numba.njit(cache=True, parallel=True)
-def _rk4_batch(states, h, n, mu, acc, sun, out):
+@numba.njit(cache=True)
+def _rk4_rows(states, h, n, mu, acc, sun, out, i0, i1):
+    """Rows i0 <= i < i1 of a batch; h is (m,) (one substep length per row)."""
     m = states.shape[0]
     per_acc = acc.shape[0] == m
     if sun is None:
-        for i in numba.prange(m):
-            _rk4_core(states[i], h, n, mu, acc[i] if per_acc else acc[0], None, out[i])
+        for i in range(i0, i1):
+            _rk4_core(states[i], h[i], n, mu, acc[i] if per_acc else acc[0], None, out[i])
     else:
         per_sun = sun.shape[0] == m
-        for i in numba.prange(m):
+        for i in range(i0, i1):
             a = acc[i] if per_acc else acc[0]
-            _rk4_core(states[i], h, n, mu, a, sun[i] if per_sun else sun[0], out[i])
+            _rk4_core(states[i], h[i], n, mu, a, sun[i] if per_sun else sun[0], out[i])
+
+
+@numba.njit(cache=True, parallel=True)
+def _rk4_batch(states, h, n, mu, acc, sun, out):
+    m = states.shape[0]
+    for b in numba.prange((m + 7) // 8):
+        _rk4_rows(states, h, n, mu, acc, sun, out, 8 * b, min(m, 8 * b + 8))
 
 
 @numba.njit(cache=True, parallel=True)
@@ -488,13 +496,26 @@ def rk4_flow_stm(state, dt: float, n_steps: int, mu: float, accel=None, accel_se
     return (x, phi[:, :6].copy(), phi[:, 6:].copy()) if accel_sensitivity else (x, phi)
 
 
-def rk4_flow_batch(states, dt: float, n_steps: int, mu: float, accel=None, sun=None) -> np.ndarray:
-    """Propagate many states (m, 6) in parallel; ``accel`` (m, n_steps, 3), ``sun`` (4,) or (m, 4)."""
-    h, n = _check_steps(dt, n_steps)
+def rk4_flow_batch(states, dt, n_steps: int, mu: float, accel=None, sun=None) -> np.ndarray:
+    """Propagate many states (m, 6) in parallel.
+
+    ``dt`` is one interval (TU) or one per state (m,); ``accel`` (m, n_steps, 3); ``sun`` (4,) or
+    (m, 4). Batches of up to 8 run serially (the same per-row code, so results do not depend on
+    the batch).
+    """
     s = np.ascontiguousarray(check_states(states, "states").reshape(-1, 6))
-    out = np.empty_like(s)
     m = s.shape[0]
-    _rk4_batch(s, h, n, check_mu(mu), _check_accel(accel, n, m), _check_sun(sun, m), out)
+    dts = np.broadcast_to(np.asarray(dt, dtype=np.float64), (m,))
+    if not np.all(np.isfinite(dts)):
+        raise ValueError(f"dt must be finite, got {dt!r}")
+    n = _check_steps(1.0, n_steps)[1]
+    h = np.ascontiguousarray(dts / n)
+    out = np.empty_like(s)
+    args = (s, h, n, check_mu(mu), _check_accel(accel, n, m), _check_sun(sun, m), out)
+    if m <= 8:
+        _rk4_rows(*args, 0, m)
+    else:
+        _rk4_batch(*args)
     return _finite(out)
 
 

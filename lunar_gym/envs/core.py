@@ -143,6 +143,11 @@ class Simulator:
         )
         self.accel_sigma = max(self.disturbance.filter_sigma(s), 1e-8)
         self.n_est = 9 if config.estimate_bias else 6
+        # one filter for every row; each row passes its own interval (dt) at every step
+        self.ekf = EKF(
+            1.0, config.substeps, s, self.measurements, accel_sigma=self.accel_sigma,
+            estimate_bias=config.estimate_bias,
+        )  # fmt: skip
         lo, hi = self.model.chi_range
         pad = config.start_margin * (hi - lo)
         self.start_range = (lo + pad, hi - pad)
@@ -169,9 +174,9 @@ class Simulator:
         self.dv_total = np.zeros(n)
         self.last_dv = np.zeros(n)
         self.nis = np.zeros(n)
+        self.nees = np.zeros(n)
         self.reason = np.zeros(n, dtype=np.int64)
         self.episodes: list = [None] * n
-        self.ekfs: list = [None] * n
 
     def reset_rows(self, rows, rngs) -> None:
         """Start new episodes in ``rows``, drawing from ``rngs[i]`` for row i."""
@@ -190,11 +195,7 @@ class Simulator:
             self.steps[i] = 0
             self.max_steps[i] = max(1, int(round(cfg.revolutions * cfg.impulses_per_rev)))
             self.episodes[i] = self.disturbance.start(rng, s)
-            ekf = EKF(
-                self.dt[i], cfg.substeps, s, self.measurements, accel_sigma=self.accel_sigma,
-                estimate_bias=cfg.estimate_bias,
-            )  # fmt: skip
-            self.ekfs[i] = ekf
+            ekf = self.ekf
             if cfg.navigation:
                 x0, p0 = ekf.initial_estimate(x[None], rng)
                 z = self.measurements.measure(x[None], rng.standard_normal((1, 3)))
@@ -211,6 +212,11 @@ class Simulator:
             self.reason[i] = 0
         rows = np.asarray(rows, dtype=np.int64)
         self._project(rows)
+        self._nees(rows)
+
+    def _nees(self, rows) -> None:
+        if self.config.navigation:
+            self.nees[rows] = nees(self.est[rows, :6], self.cov[rows, :6, :6], self.truth[rows])
 
     def _project(self, rows) -> None:
         model = self.model
@@ -241,43 +247,69 @@ class Simulator:
         self.est[rows, 3:6] += dv
         self.last_dv[rows] = np.linalg.norm(dv, axis=1)
         self.dv_total[rows] += self.last_dv[rows]
-        before = self.truth.copy()
         n_sub = cfg.substeps
-        acc = np.zeros((self.n, n_sub, 3))
-        sun = np.zeros((self.n, 4))
-        sun[:, 1] = 1.0  # unused rows: zero mass
+        k = rows.size
+        acc = np.zeros((k, n_sub, 3))
+        sun = np.zeros((k, 4))
+        sun[:, 1] = 1.0  # rows without the Sun: zero mass
         has_sun = False
-        noise = np.zeros((self.n, 3))
-        for i in rows:
+        noise = np.empty((k, 3))
+        for r, i in enumerate(rows):  # each row draws from its own generator, in a fixed order
             h = self.dt[i] / n_sub
             a_i, s_i = self.disturbance.interval(
                 self.episodes[i], self._rngs[i], self.t[i], h, n_sub, s
             )
             if a_i is not None:
-                acc[i] = a_i
+                acc[r] = a_i
             if s_i is not None:
-                sun[i], has_sun = s_i, True
-            noise[i] = self._rngs[i].standard_normal(3)
-        for i in rows:
-            kw = {"sun": sun[i]} if has_sun else {}
-            try:
-                self.truth[i] = dynamics.rk4_flow(
-                    self.truth[i], self.dt[i], n_sub, s.mu, accel=acc[i], **kw
-                )
-            except FloatingPointError:
-                self.truth[i] = before[i]
-                self.reason[i] = 4
+                sun[r], has_sun = s_i, True
+            noise[r] = self._rngs[i].standard_normal(3)
+        self.truth[rows] = self._propagate(rows, acc, sun if has_sun else None)
         self.t[rows] += self.dt[rows]
         self.steps[rows] += 1
         if cfg.navigation:
-            z = self.measurements.measure(self.truth, noise)
-            for i in rows:
-                x, p, nis = self.ekfs[i].step(self.est[i][None], self.cov[i][None], z[i][None])
-                self.est[i], self.cov[i], self.nis[i] = x[0], p[0], nis[0]
+            z = self.measurements.measure(self.truth[rows], noise)
+            try:
+                x, p, nis = self.ekf.step(self.est[rows], self.cov[rows], z, dt=self.dt[rows])
+            except FloatingPointError:  # a filter that lost positive definiteness: per row
+                x, p, nis = self._filter_rows(rows, z)
+            self.est[rows], self.cov[rows], self.nis[rows] = x, p, nis
         else:
             self.est[rows, :6] = self.truth[rows]
         self._project(rows)
+        self._nees(rows)
         return self._score()
+
+    def _propagate(self, rows, acc, sun):
+        """Truth over one interval for ``rows``; a row that hits a primary stays put, diverged."""
+        cfg, mu = self.config, self.system.mu
+        try:
+            return dynamics.rk4_flow_batch(
+                self.truth[rows], self.dt[rows], cfg.substeps, mu, accel=acc, sun=sun
+            )
+        except FloatingPointError:
+            out = self.truth[rows].copy()
+            for r, i in enumerate(rows):
+                try:
+                    s_r = None if sun is None else sun[r]
+                    out[r] = dynamics.rk4_flow(
+                        out[r], self.dt[i], cfg.substeps, mu, accel=acc[r], sun=s_r
+                    )
+                except FloatingPointError:
+                    self.reason[i] = 4
+            return out
+
+    def _filter_rows(self, rows, z):
+        x, p, nis = self.est[rows].copy(), self.cov[rows].copy(), self.nis[rows].copy()
+        for r, i in enumerate(rows):
+            try:
+                xr, pr, nr = self.ekf.step(
+                    x[r : r + 1], p[r : r + 1], z[r : r + 1], dt=self.dt[i : i + 1]
+                )
+                x[r], p[r], nis[r] = xr[0], pr[0], nr[0]
+            except FloatingPointError:
+                self.reason[i] = 4
+        return x, p, nis
 
     def _score(self):
         cfg, s = self.config, self.system
@@ -338,11 +370,7 @@ class Simulator:
             "dv_mps": float(s.to_mps(self.last_dv[i])),
             "dv_total_mps": float(s.to_mps(self.dv_total[i])),
             "time_days": float(s.to_days(self.t[i])),
-            "nees": float(
-                nees(self.est[i, :6][None], self.cov[i, :6, :6][None], self.truth[i][None])[0]
-            )
-            if self.config.navigation
-            else 0.0,
+            "nees": float(self.nees[i]),
             "nis": float(self.nis[i]),
             "termination": TERMINATION_REASONS[int(self.reason[i])],
         }

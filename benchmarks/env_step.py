@@ -1,0 +1,75 @@
+"""Environment throughput: the full pipeline (truth, disturbance, EKF, projections, reward).
+
+    python benchmarks/env_step.py [--env lunar_gym/L2Halo-v0] [--steps 4000] [--num-envs 64]
+
+Prints the median of repeated runs of steps per second for the single env (through ``gym.make``,
+with its wrappers) and env-steps per second for the native vector env, with Gymnasium's
+``Pendulum-v1`` measured in the same run as the machine's yardstick. Targets on a 2-core machine:
+single >= 20,000 steps/s, vector (64) >= 100,000 env-steps/s. Steps that reset count as steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import lunar_gym  # noqa: F401
+
+
+def single_rate(env, steps: int, repeats: int) -> float:
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(action)
+            if term or trunc:
+                env.reset()
+        rates.append(steps / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def vector_rate(venv, steps: int, repeats: int) -> float:
+    venv.reset(seed=0)
+    actions = np.zeros((venv.num_envs, 3), dtype=np.float32)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            venv.step(actions)
+        rates.append(steps * venv.num_envs / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--env", default="lunar_gym/L2Halo-v0")
+    ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--num-envs", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    pendulum = single_rate(gym.make("Pendulum-v1"), args.steps, args.repeats)
+    env = gym.make(args.env)
+    single_rate(env, 200, 1)  # warm-up: numba and heyoka caches
+    single = single_rate(env, args.steps, args.repeats)
+    venv = gym.make_vec(args.env, num_envs=args.num_envs, vectorization_mode="vector_entry_point")
+    vector_rate(venv, 20, 1)
+    vec = vector_rate(venv, max(args.steps // args.num_envs, 20), args.repeats)
+    print(f"Pendulum-v1 (yardstick):       {pendulum:12,.0f} steps/s")
+    print(
+        f"{args.env} single env:  {single:12,.0f} steps/s  ({single / pendulum:.2f}x Pendulum; "
+        "target >= 20,000)"
+    )
+    print(
+        f"{args.env} vector x{args.num_envs}:  {vec:12,.0f} env-steps/s  ({vec / pendulum:.2f}x "
+        "Pendulum; target >= 100,000)"
+    )
+
+
+if __name__ == "__main__":
+    main()

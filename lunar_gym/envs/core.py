@@ -85,8 +85,10 @@ class EnvConfig:
         for flag in ("navigation", "estimate_bias"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise ValueError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
-        if not self.navigation and self.observation == "estimate" and self.estimate_bias:
-            raise ValueError("estimate_bias needs navigation=True")
+        if self.estimate_bias and not self.navigation:
+            raise ValueError(
+                "estimate_bias=True needs navigation=True (the bias is a filter state)"
+            )
         _number(self.range_sigma_km, "range_sigma_km")
         _number(self.los_sigma_arcsec, "los_sigma_arcsec")
         _number(self.initial_position_sigma_km, "initial_position_sigma_km", strict=False)
@@ -151,6 +153,7 @@ class Simulator:
         lo, hi = self.model.chi_range
         pad = config.start_margin * (hi - lo)
         self.start_range = (lo + pad, hi - pad)
+        self._rngs: list = []  # one Generator per row, set by the env that owns the simulator
         self._allocate()
 
     # ------------------------------------------------------------------ state

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lunar_gym import dynamics
-from lunar_gym.family_model import FamilyModel
+from lunar_gym.envs.kernels import nu_coefficients, step_rows
+from lunar_gym.family_model import _MAX_ITER, _STEP_TOL, FamilyModel
 from lunar_gym.navigation import EKF, MeasurementModel, nees
 from lunar_gym.orbits.families import load_family
 from lunar_gym.perturbations import Disturbance, make_disturbance
@@ -30,6 +30,9 @@ from lunar_gym.system import CR3BPSystem
 __all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_observation"]
 
 OBS_SIZE = 18
+_NO_SUN = np.zeros((0, 4))
+_POSITION_ONLY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])  # projection weights: the paper's Q
+_PROJECTION_TOL, _PROJECTION_ITER = _STEP_TOL, _MAX_ITER
 TERMINATION_REASONS = ("", "left_tube", "impact", "left_family_range", "diverged")
 
 
@@ -153,6 +156,12 @@ class Simulator:
         lo, hi = self.model.chi_range
         pad = config.start_margin * (hi - lo)
         self.start_range = (lo + pad, hi - pad)
+        self._meas = np.concatenate(
+            [self.measurements.observer_position,
+             [self.measurements.range_sigma, self.measurements.los_sigma]]
+        )  # fmt: skip
+        m = self.model
+        self._nuc = nu_coefficients(m.kind, m.libration_point_x, 1.0 - s.mu, m.branch)
         self._rngs: list = []  # one Generator per row, set by the env that owns the simulator
         self._allocate()
 
@@ -171,6 +180,7 @@ class Simulator:
         self.echi = np.zeros(n)
         self.enu = np.zeros(n)
         self.distance = np.zeros(n)
+        self._dist = np.zeros((n, 2))
         self.velocity_distance = np.zeros(n)
         self.point = np.zeros((n, 6))
         self.epoint = np.zeros((n, 6))
@@ -245,16 +255,13 @@ class Simulator:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {actions!r}")
         rows = np.arange(self.n) if active is None else np.flatnonzero(active)
-        dv = np.clip(a[rows], -1.0, 1.0) * self.dv_max
-        self.truth[rows, 3:] += dv
-        self.est[rows, 3:6] += dv
+        dv = np.clip(a[rows], -1.0, 1.0) * self.dv_max  # applied by the kernel, truth and estimate
         self.last_dv[rows] = np.linalg.norm(dv, axis=1)
         self.dv_total[rows] += self.last_dv[rows]
         n_sub = cfg.substeps
         k = rows.size
         acc = np.zeros((k, n_sub, 3))
         sun = np.zeros((k, 4))
-        sun[:, 1] = 1.0  # rows without the Sun: zero mass
         has_sun = False
         noise = np.empty((k, 3))
         for r, i in enumerate(rows):  # each row draws from its own generator, in a fixed order
@@ -267,52 +274,19 @@ class Simulator:
             if s_i is not None:
                 sun[r], has_sun = s_i, True
             noise[r] = self._rngs[i].standard_normal(3)
-        self.truth[rows] = self._propagate(rows, acc, sun if has_sun else None)
+        self.reason[rows] = 0
+        step_rows(
+            rows, self.truth, self.est, self.cov, dv, self.dt, n_sub, s.mu, acc,
+            sun if has_sun else _NO_SUN, noise, cfg.navigation, self.ekf._prm, n_sub,
+            self._meas, self.model._packed, _POSITION_ONLY, _PROJECTION_TOL, _PROJECTION_ITER,
+            self._nuc, self.chi, self.nu, self.echi, self.enu, self.point, self.epoint,
+            self._dist, self.nis, self.nees, self.reason, cfg.observation == "estimate",
+        )  # fmt: skip
+        self.distance[rows] = self._dist[rows, 0]
+        self.velocity_distance[rows] = self._dist[rows, 1]
         self.t[rows] += self.dt[rows]
         self.steps[rows] += 1
-        if cfg.navigation:
-            z = self.measurements.measure(self.truth[rows], noise)
-            try:
-                x, p, nis = self.ekf.step(self.est[rows], self.cov[rows], z, dt=self.dt[rows])
-            except FloatingPointError:  # a filter that lost positive definiteness: per row
-                x, p, nis = self._filter_rows(rows, z)
-            self.est[rows], self.cov[rows], self.nis[rows] = x, p, nis
-        else:
-            self.est[rows, :6] = self.truth[rows]
-        self._project(rows)
-        self._nees(rows)
         return self._score()
-
-    def _propagate(self, rows, acc, sun):
-        """Truth over one interval for ``rows``; a row that hits a primary stays put, diverged."""
-        cfg, mu = self.config, self.system.mu
-        try:
-            return dynamics.rk4_flow_batch(
-                self.truth[rows], self.dt[rows], cfg.substeps, mu, accel=acc, sun=sun
-            )
-        except FloatingPointError:
-            out = self.truth[rows].copy()
-            for r, i in enumerate(rows):
-                try:
-                    s_r = None if sun is None else sun[r]
-                    out[r] = dynamics.rk4_flow(
-                        out[r], self.dt[i], cfg.substeps, mu, accel=acc[r], sun=s_r
-                    )
-                except FloatingPointError:
-                    self.reason[i] = 4
-            return out
-
-    def _filter_rows(self, rows, z):
-        x, p, nis = self.est[rows].copy(), self.cov[rows].copy(), self.nis[rows].copy()
-        for r, i in enumerate(rows):
-            try:
-                xr, pr, nr = self.ekf.step(
-                    x[r : r + 1], p[r : r + 1], z[r : r + 1], dt=self.dt[i : i + 1]
-                )
-                x[r], p[r], nis[r] = xr[0], pr[0], nr[0]
-            except FloatingPointError:
-                self.reason[i] = 4
-        return x, p, nis
 
     def _score(self):
         cfg, s = self.config, self.system

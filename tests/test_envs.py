@@ -190,3 +190,32 @@ def test_nothing_non_finite_leaves_step_and_bad_input_is_rejected():
     for kwargs, match in bad:
         with pytest.raises(ValueError, match=match):
             FamilyKeepingEnv(**kwargs)
+
+
+@pytest.mark.parametrize("env_id", ["lunar_gym/L2Halo-v0", "lunar_gym/L1Lyapunov-v0"])
+def test_env_filter_is_consistent_over_50_runs(env_id):
+    """Time-averaged NEES (6 dof) and NIS (3 dof) of the env's own EKF inside their 95% bands.
+
+    After a burn-in of 10 intervals (the paper's P0 = 1e-6 I6, about 390 km, makes the first updates
+    nonlinear); NEES is sampled every third interval (consecutive values are correlated). The
+    tube is widened so that uncontrolled runs stay long enough.
+    """
+    from scipy.stats import chi2
+
+    env = gym.make(env_id, revolutions=2, tube_radius_km=5000)
+    ne, ni = [], []
+    for seed in range(50):
+        env.reset(seed=seed)
+        for k in range(22):
+            _, _, term, trunc, info = env.step(np.zeros(3, np.float32))
+            if term or trunc:
+                break
+            if k >= 10:
+                ni.append(info["nis"])
+                if k % 3 == 1:
+                    ne.append(info["nees"])
+    assert len(ne) > 150
+    lo, hi = chi2.ppf([0.025, 0.975], 6 * len(ne)) / len(ne)
+    assert lo < np.mean(ne) < hi
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * len(ni)) / len(ni)
+    assert lo < np.mean(ni) < hi

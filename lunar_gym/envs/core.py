@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lunar_gym.envs.kernels import nu_coefficients, step_rows
+from lunar_gym.envs.kernels import nu_coefficients, score_observe, step_rows
 from lunar_gym.family_model import _MAX_ITER, _STEP_TOL, FamilyModel
 from lunar_gym.navigation import EKF, MeasurementModel, nees
 from lunar_gym.orbits.families import load_family
@@ -162,6 +162,16 @@ class Simulator:
         )  # fmt: skip
         m = self.model
         self._nuc = nu_coefficients(m.kind, m.libration_point_x, 1.0 - s.mu, m.branch)
+        lo, hi = m.chi_range
+        report_cov = config.navigation and config.observation == "estimate"
+        self._score_prm = np.array(
+            [
+                1.0 - s.mu, s.from_km(s.secondary_radius_km), -s.mu, s.from_km(s.primary_radius_km),
+                lo, hi, self.tube, s.from_km(config.distance_scale_km), config.dv_weight,
+                s.from_mps(config.dv_scale_mps), m.libration_point_x, *self.scales,
+                1.0 if report_cov else 0.0,
+            ]
+        )  # fmt: skip
         self._rngs: list = []  # one Generator per row, set by the env that owns the simulator
         self._allocate()
 
@@ -181,6 +191,10 @@ class Simulator:
         self.enu = np.zeros(n)
         self.distance = np.zeros(n)
         self._dist = np.zeros((n, 2))
+        self._obs = np.zeros((n, OBS_SIZE))
+        self._reward = np.zeros(n)
+        self._terminated = np.zeros(n, dtype=bool)
+        self._truncated = np.zeros(n, dtype=bool)
         self.velocity_distance = np.zeros(n)
         self.point = np.zeros((n, 6))
         self.epoint = np.zeros((n, 6))
@@ -226,6 +240,7 @@ class Simulator:
         rows = np.asarray(rows, dtype=np.int64)
         self._project(rows)
         self._nees(rows)
+        self._score()  # observations of the new episodes (their reward and flags are unused)
 
     def _nees(self, rows) -> None:
         if self.config.navigation:
@@ -289,51 +304,19 @@ class Simulator:
         return self._score()
 
     def _score(self):
-        cfg, s = self.config, self.system
-        r_moon = np.linalg.norm(self.truth[:, :3] - s.secondary_position, axis=1)
-        r_earth = np.linalg.norm(self.truth[:, :3] - s.primary_position, axis=1)
-        impact = (r_moon < s.from_km(s.secondary_radius_km)) | (
-            r_earth < s.from_km(s.primary_radius_km)
-        )
-        lo, hi = self.model.chi_range
-        edge = ((self.chi <= lo) | (self.chi >= hi)) & (self.distance > 0.05 * self.tube)
-        reason = self.reason.copy()
-        reason[(reason == 0) & (self.distance > self.tube)] = 1
-        reason[(reason == 0) & impact] = 2
-        reason[(reason == 0) & edge] = 3
-        self.reason = reason
-        terminated = reason > 0
-        truncated = ~terminated & (self.steps >= self.max_steps)
-        d = s.to_km(self.distance) / cfg.distance_scale_km
-        reward = -(d**2) - cfg.dv_weight * s.to_mps(self.last_dv) / cfg.dv_scale_mps
-        remaining = np.maximum(self.max_steps - self.steps, 0)
-        penalty = (cfg.tube_radius_km / cfg.distance_scale_km) ** 2 * (remaining + 1)
-        reward = np.where(terminated, reward - penalty, reward)
-        return reward, terminated, truncated
+        """Termination, reward and observations of every row (one kernel call)."""
+        src = self.truth if self.config.observation == "truth" else self.est
+        score_observe(
+            src, self.cov, self.chi, self.echi, self.enu, self.epoint, self.distance, self.last_dv,
+            self.steps, self.max_steps, self.reason, self._score_prm, self._obs, self._reward,
+            self._terminated, self._truncated,
+        )  # fmt: skip
+        return self._reward.copy(), self._terminated.copy(), self._truncated.copy()
 
     # ------------------------------------------------------------ observations
     def observations(self) -> np.ndarray:
-        """(N, OBS_SIZE) float32 observations (see the env manual)."""
-        src = self.truth if self.config.observation == "truth" else self.est[:, :6]
-        xl = np.array([self.model.libration_point_x, 0.0, 0.0])
-        lo, hi = self.model.chi_range
-        o = np.empty((self.n, OBS_SIZE))
-        o[:, 0:3] = (src[:, :3] - xl) / self.scales[0]
-        o[:, 3:6] = src[:, 3:] / self.scales[1]
-        o[:, 6:9] = (src[:, :3] - self.epoint[:, :3]) / self.scales[2]
-        o[:, 9:12] = (src[:, 3:] - self.epoint[:, 3:]) / self.scales[3]
-        o[:, 12] = 2.0 * (self.echi - lo) / (hi - lo) - 1.0
-        o[:, 13] = np.cos(self.enu)
-        o[:, 14] = np.sin(self.enu)
-        if self.config.observation == "truth" or not self.config.navigation:
-            o[:, 15:17] = 0.0
-        else:
-            o[:, 15] = np.sqrt(np.trace(self.cov[:, :3, :3], axis1=1, axis2=2) / 3) / self.scales[2]
-            o[:, 16] = (
-                np.sqrt(np.trace(self.cov[:, 3:6, 3:6], axis1=1, axis2=2) / 3) / self.scales[3]
-            )
-        o[:, 17] = 2.0 * self.steps / self.max_steps - 1.0
-        return o.astype(np.float32)
+        """(N, OBS_SIZE) float32 observations (see the env manual), as of the last step or reset."""
+        return self._obs.astype(np.float32)
 
     def info_row(self, i: int) -> dict:
         s = self.system

@@ -165,3 +165,62 @@ def step_rows(rows, *args) -> None:
         _rows(0, rows.shape[0], rows, *args)
     else:
         _rows_parallel(rows, *args)
+
+
+@numba.njit(cache=True)
+def score_observe(src, cov, chi, echi, enu, epoint, dist, last_dv, steps, max_steps, reason, prm,
+                  obs, reward, terminated, truncated):  # fmt: skip
+    """Termination, reward and the float32 observation of every row (see the env manual).
+
+    ``src`` is what the observation is built from (estimate or truth); ``prm`` holds, in order: the
+    Moon's and the Earth's x and radii (LU), chi_lo, chi_hi, the tube radius and distance scale (LU),
+    the dV weight and scale (VU), x_L, the four observation scales, and 1.0 when the covariance is to
+    be reported (0.0 with the truth or without navigation).
+    """
+    moon_x, moon_r, earth_x, earth_r = prm[0], prm[1], prm[2], prm[3]
+    lo, hi, tube, dscale, w_dv, dvscale, xl = (
+        prm[4],
+        prm[5],
+        prm[6],
+        prm[7],
+        prm[8],
+        prm[9],
+        prm[10],
+    )
+    s0, s1, s2, s3, with_cov = prm[11], prm[12], prm[13], prm[14], prm[15]
+    for i in range(src.shape[0]):
+        d = dist[i]
+        x, y, z = src[i, 0], src[i, 1], src[i, 2]
+        if reason[i] == 0:
+            if d > tube:
+                reason[i] = 1
+            else:
+                rm = math.sqrt((x - moon_x) ** 2 + y * y + z * z)
+                re = math.sqrt((x - earth_x) ** 2 + y * y + z * z)
+                if rm < moon_r or re < earth_r:
+                    reason[i] = 2
+                elif (chi[i] <= lo or chi[i] >= hi) and d > 0.05 * tube:
+                    reason[i] = 3
+        terminated[i] = reason[i] > 0
+        truncated[i] = reason[i] == 0 and steps[i] >= max_steps[i]
+        r = -((d / dscale) ** 2) - w_dv * last_dv[i] / dvscale
+        if terminated[i]:
+            r -= (tube / dscale) ** 2 * (max(max_steps[i] - steps[i], 0) + 1)
+        reward[i] = r
+        obs[i, 0] = (x - xl) / s0
+        obs[i, 1] = y / s0
+        obs[i, 2] = z / s0
+        for k in range(3):
+            obs[i, 3 + k] = src[i, 3 + k] / s1
+            obs[i, 6 + k] = (src[i, k] - epoint[i, k]) / s2
+            obs[i, 9 + k] = (src[i, 3 + k] - epoint[i, 3 + k]) / s3
+        obs[i, 12] = 2.0 * (echi[i] - lo) / (hi - lo) - 1.0
+        obs[i, 13] = math.cos(enu[i])
+        obs[i, 14] = math.sin(enu[i])
+        if with_cov > 0.0:
+            obs[i, 15] = math.sqrt((cov[i, 0, 0] + cov[i, 1, 1] + cov[i, 2, 2]) / 3.0) / s2
+            obs[i, 16] = math.sqrt((cov[i, 3, 3] + cov[i, 4, 4] + cov[i, 5, 5]) / 3.0) / s3
+        else:
+            obs[i, 15] = 0.0
+            obs[i, 16] = 0.0
+        obs[i, 17] = 2.0 * steps[i] / max_steps[i] - 1.0

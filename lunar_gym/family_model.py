@@ -367,7 +367,8 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp):
         hcn = jcn + scn
         hnn = jnn + snn
         det = hcc * hnn - hcn * hcn
-        if not (hcc > 0.0 and det > 0.0):
+        newton = hcc > 0.0 and det > 0.0
+        if not newton:
             hcc, hcn, hnn = jcc, jcn, jnn
             det = hcc * hnn - hcn * hcn
         if det > 1e-14 * hcc * hnn:
@@ -391,7 +392,11 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp):
             scale = width / abs(dchi)
         dchi *= scale
         dnu *= scale
-        if max(abs(dchi), abs(dnu)) < tol:  # take the last (tiny) step without a line search
+        # Take the last step without a line search when it is tiny, or, for a full Newton step
+        # (quadratic convergence), when it is below 0.1 sqrt(tol): the error after it is then of
+        # order its square, below tol, and the evaluation that would confirm it is saved.
+        small = max(abs(dchi), abs(dnu))
+        if small < tol or (newton and active == 0 and small < 0.1 * math.sqrt(tol)):
             converged = True
             chi = min(max(chi + dchi, lo), hi)
             nu = _wrap(nu + dnu)

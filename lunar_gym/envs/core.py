@@ -206,38 +206,46 @@ class Simulator:
         self.episodes: list = [None] * n
 
     def reset_rows(self, rows, rngs) -> None:
-        """Start new episodes in ``rows``, drawing from ``rngs[i]`` for row i."""
+        """Start new episodes in ``rows``, drawing from ``rngs[i]`` for row i.
+
+        Row i draws, in this order: chi, nu, the position and velocity dispersions, the
+        disturbance's episode draws, the initial estimate error (6 normals) and the noise of the
+        first measurement set; the numerics then run batched.
+        """
         cfg, s, model = self.config, self.system, self.model
-        for i in rows:
-            rng = rngs[i]
-            chi = rng.uniform(*self.start_range)
-            nu = rng.uniform(-np.pi, np.pi)
-            x = model.evaluate(chi, nu)
-            x[:3] += s.from_km(cfg.initial_position_sigma_km) * rng.standard_normal(3)
-            x[3:] += s.from_mps(cfg.initial_velocity_sigma_mps) * rng.standard_normal(3)
-            period = model.period(chi)
-            self.truth[i] = x
-            self.dt[i] = period / cfg.impulses_per_rev
-            self.t[i] = 0.0
-            self.steps[i] = 0
-            self.max_steps[i] = max(1, int(round(cfg.revolutions * cfg.impulses_per_rev)))
-            self.episodes[i] = self.disturbance.start(rng, s)
-            ekf = self.ekf
-            if cfg.navigation:
-                x0, p0 = ekf.initial_estimate(x[None], rng)
-                z = self.measurements.measure(x[None], rng.standard_normal((1, 3)))
-                x0, p0, nis = ekf.update(x0, p0, z)  # the first measurement set, taken at t = 0
-                self.est[i], self.cov[i], self.nis[i] = x0[0], p0[0], nis[0]
-            else:
-                self.est[i, :6] = x
-                self.cov[i] = 0.0
-                self.nis[i] = 0.0
-            self.chi[i], self.nu[i] = chi, nu
-            self.echi[i], self.enu[i] = chi, nu
-            self.dv_total[i] = 0.0
-            self.last_dv[i] = 0.0
-            self.reason[i] = 0
         rows = np.asarray(rows, dtype=np.int64)
+        k = rows.size
+        chi, nu, disp = np.empty(k), np.empty(k), np.empty((k, 6))
+        for r, i in enumerate(rows):
+            rng = rngs[i]
+            chi[r] = rng.uniform(*self.start_range)
+            nu[r] = rng.uniform(-np.pi, np.pi)
+            disp[r] = rng.standard_normal(6)
+            self.episodes[i] = self.disturbance.start(rng, s)
+        x = model.evaluate(chi, nu)
+        x[:, :3] += s.from_km(cfg.initial_position_sigma_km) * disp[:, :3]
+        x[:, 3:] += s.from_mps(cfg.initial_velocity_sigma_mps) * disp[:, 3:]
+        self.truth[rows] = x
+        self.dt[rows] = model.period(chi) / cfg.impulses_per_rev
+        self.t[rows] = 0.0
+        self.steps[rows] = 0
+        self.max_steps[rows] = max(1, int(round(cfg.revolutions * cfg.impulses_per_rev)))
+        if cfg.navigation:
+            gens = [rngs[i] for i in rows]
+            x0, p0 = self.ekf.initial_estimate(x, gens)
+            noise = np.stack([g.standard_normal(3) for g in gens])
+            z = self.measurements.measure(x, noise)
+            x0, p0, nis = self.ekf.update(x0, p0, z)  # the first measurement set, at t = 0
+            self.est[rows], self.cov[rows], self.nis[rows] = x0, p0, nis
+        else:
+            self.est[rows, :6] = x
+            self.cov[rows] = 0.0
+            self.nis[rows] = 0.0
+        self.chi[rows], self.nu[rows] = chi, nu
+        self.echi[rows], self.enu[rows] = chi, nu
+        self.dv_total[rows] = 0.0
+        self.last_dv[rows] = 0.0
+        self.reason[rows] = 0
         self._project(rows)
         self._nees(rows)
         self._score()  # observations of the new episodes (their reward and flags are unused)
@@ -318,23 +326,28 @@ class Simulator:
         """(N, OBS_SIZE) float32 observations (see the env manual), as of the last step or reset."""
         return self._obs.astype(np.float32)
 
-    def info_row(self, i: int) -> dict:
+    def infos(self, rows) -> dict:
+        """``info`` entries of ``rows`` as arrays (one entry per row; see the env manual)."""
         s = self.system
         info = {
-            "true_state": self.truth[i].copy(),
-            "estimate": self.est[i, :6].copy(),
-            "covariance": self.cov[i, :6, :6].copy(),
-            "chi": float(self.chi[i]),
-            "nu": float(self.nu[i]),
-            "distance_km": float(s.to_km(self.distance[i])),
-            "dv_mps": float(s.to_mps(self.last_dv[i])),
-            "dv_total_mps": float(s.to_mps(self.dv_total[i])),
-            "time_days": float(s.to_days(self.t[i])),
-            "nees": float(self.nees[i]),
-            "nis": float(self.nis[i]),
-            "termination": TERMINATION_REASONS[int(self.reason[i])],
+            "true_state": self.truth[rows].copy(),
+            "estimate": self.est[rows, :6].copy(),
+            "covariance": self.cov[rows, :6, :6].copy(),
+            "chi": self.chi[rows].copy(),
+            "nu": self.nu[rows].copy(),
+            "distance_km": s.to_km(self.distance[rows]),
+            "dv_mps": s.to_mps(self.last_dv[rows]),
+            "dv_total_mps": s.to_mps(self.dv_total[rows]),
+            "time_days": s.to_days(self.t[rows]),
+            "nees": self.nees[rows].copy(),
+            "nis": self.nis[rows].copy(),
+            "termination": np.array(TERMINATION_REASONS, dtype=object)[self.reason[rows]],
         }
         if self.config.estimate_bias:
-            info["bias_estimate"] = self.est[i, 6:9].copy()
-            info["bias_covariance"] = self.cov[i, 6:9, 6:9].copy()
+            info["bias_estimate"] = self.est[rows, 6:9].copy()
+            info["bias_covariance"] = self.cov[rows, 6:9, 6:9].copy()
         return info
+
+    def info_row(self, i: int) -> dict:
+        """``info`` of row i (the single env's): numpy scalars and arrays."""
+        return {key: value[0] for key, value in self.infos(np.array([i])).items()}

@@ -91,10 +91,7 @@ class FamilyKeepingVectorEnv(VectorEnv):
         return sim.observations(), reward, terminated, truncated, infos
 
     def _infos(self, rows) -> dict:
-        rows_info = [self._sim.info_row(i) for i in rows]
-        out: dict = {}
-        for key in rows_info[0]:
-            vals = [r[key] for r in rows_info]
-            out[key] = np.array(vals, dtype=object if key == "termination" else None)
+        out = self._sim.infos(rows)
+        for key in list(out):
             out["_" + key] = np.ones(len(rows), dtype=bool)
         return out

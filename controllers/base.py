@@ -1,0 +1,50 @@
+"""The policy protocol shared by the NMPC, the baselines and learned agents.
+
+A policy follows Stable-Baselines3's model interface, so ``stable_baselines3.common.evaluation.
+evaluate_policy`` and the project's own rollouts accept NMPC and RL agents alike::
+
+    action, state = policy.predict(observation, state=None, episode_start=None, deterministic=True)
+
+``observation`` is one observation (shape (18,)) or a batch (n, 18); the action has the matching
+shape (3,) or (n, 3), in the env's action units ([-1, 1] per axis, times ``dv_max_mps``).
+``reset()`` is called at the start of an episode (``predict`` also resets the rows whose
+``episode_start`` is True).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Policy", "ZeroPolicy"]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What every controller provides (see the module docstring)."""
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+    def reset(self) -> None: ...
+
+
+class ZeroPolicy:
+    """No impulse, ever: the uncontrolled baseline (station keeping is needed: it leaves the tube)."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation)
+        if obs.ndim not in (1, 2) or not np.all(np.isfinite(obs)):
+            raise ValueError(
+                f"observation must be one finite observation or a batch of them, got shape {obs.shape}"
+            )
+        return np.zeros(obs.shape[:-1] + (3,), dtype=np.float32), state
+
+    def reset(self) -> None:
+        """Nothing to reset."""

@@ -80,7 +80,11 @@ class FamilyKeepingEnv(gym.Env):
     ``gym.make("lunar_gym/FamilyKeeping-v0", family="L2_halo_south", ...)`` takes:
 
     * ``family`` (str, ``L2_halo_south``): a catalogue name (``lunar_gym.families()``).
-    * ``revolutions`` (10), ``impulses_per_rev`` (20), ``substeps`` (50 RK4 substeps per interval).
+    * ``revolutions`` (10), ``impulses_per_rev`` (20), ``substeps`` (50 RK4 substeps per interval,
+      used by the truth and the filter alike). Measured against the Taylor flow over one interval,
+      50 substeps are accurate to 2e-5 km on halo and Lyapunov orbits but only to 8-27 km at the
+      lowest NRHO perilune (2,740 km; 0.4-1.4 km with 100, 0.02-0.08 km with 200): raise it for
+      NRHO work where the truth must be the CR3BP to better than the navigation errors.
     * ``dv_max_mps`` (1.0 m/s per axis).
     * ``disturbance`` (``"paper"``: white acceleration of 2.7e-6 m/s^2 per axis held over each
       substep; also ``"paper_biased"``, ``"srp"``, ``"sun"``, ``"none"`` or a

@@ -117,7 +117,7 @@ _hess = numba.njit(cache=True, inline="always")(cr3bp_potential_hessian)
 
 
 # -------------------------------------------------------------------------------- numeric kernels
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _eom_batch(states, mu, out):
     for i in range(states.shape[0]):
         s = states[i]
@@ -130,7 +130,7 @@ def _eom_batch(states, mu, out):
         out[i, 5] = az
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _jacobian_batch(states, mu, out):
     for i in range(states.shape[0]):
         s = states[i]
@@ -153,7 +153,7 @@ def _jacobian_batch(states, mu, out):
         a[4, 3] = -2.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _sun_acc(x, y, z, sun, t):
     """Bicircular Sun: direct minus indirect (barycentre) acceleration at time t.
 
@@ -170,7 +170,7 @@ def _sun_acc(x, y, z, sun, t):
     return -g * dx - k * xs, -g * dy - k * ys, -g * z
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _deriv(s0, s1, s2, s3, s4, s5, mu, ex, ey, ez, sun, t):
     ax, ay, az = _acc(s0, s1, s2, s3, s4, s5, mu)
     if sun is not None:  # pruned at compile time when the Sun is off (sun=None)
@@ -181,7 +181,7 @@ def _deriv(s0, s1, s2, s3, s4, s5, mu, ex, ey, ez, sun, t):
     return s3, s4, s5, ax + ex, ay + ey, az + ez
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rk4_core(s, h, n, mu, acc, sun, out):
     """n RK4 steps of size h from s into out (length 6).
 
@@ -220,7 +220,7 @@ def _rk4_core(s, h, n, mu, acc, sun, out):
     out[0], out[1], out[2], out[3], out[4], out[5] = x0, x1, x2, x3, x4, x5
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _var_stage(x, phi, mu, ex, ey, ez, dx, dphi):
     """Derivative of state x (6) and sensitivities phi (6 x m) into dx, dphi.
 
@@ -247,7 +247,7 @@ def _var_stage(x, phi, mu, ex, ey, ez, dx, dphi):
         dphi[j - 3, j] += 1.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _axpy_stage(x, phi, c, kx, kp, xt, pt):
     """xt = x + c kx, pt = phi + c kp, without temporaries."""
     for i in range(6):
@@ -256,7 +256,7 @@ def _axpy_stage(x, phi, c, kx, kp, xt, pt):
             pt[i, j] = phi[i, j] + c * kp[i, j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rk4_stm_core(s, h, n, mu, acc, out_x, out_phi):
     """n RK4 steps of state and sensitivities; out_phi is (6, 6) for the STM or (6, 9) for the STM
     and the sensitivity to the held acceleration. Both are exact Jacobians of the discrete map."""
@@ -298,7 +298,7 @@ def _rk4_stm_core(s, h, n, mu, acc, out_x, out_phi):
     out_phi[:, :] = phi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rk4_rows(states, h, n, mu, acc, sun, out, i0, i1):
     """Rows i0 <= i < i1 of a batch; h is (m,) (one substep length per row)."""
     m = states.shape[0]
@@ -313,14 +313,14 @@ def _rk4_rows(states, h, n, mu, acc, sun, out, i0, i1):
             _rk4_core(states[i], h[i], n, mu, a, sun[i] if per_sun else sun[0], out[i])
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def _rk4_batch(states, h, n, mu, acc, sun, out):
     m = states.shape[0]
     for b in numba.prange((m + 7) // 8):
         _rk4_rows(states, h, n, mu, acc, sun, out, 8 * b, min(m, 8 * b + 8))
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def _rk4_stm_batch(states, h, n, mu, acc, out_x, out_phi):
     m = states.shape[0]
     per_state = acc.shape[0] == m

@@ -66,6 +66,13 @@ def _check_nonneg(value, name: str) -> float:
     return v
 
 
+def _sun_phase(rng: np.random.Generator, shared: dict) -> float:
+    """The Sun's angle from +x at t = 0, drawn once per episode and shared by the components."""
+    if "sun_phase" not in shared:
+        shared["sun_phase"] = rng.uniform(-math.pi, math.pi)
+    return shared["sun_phase"]
+
+
 class Component:
     """A disturbance component. Subclasses override :meth:`start` and :meth:`held` or :meth:`sun`."""
 
@@ -73,8 +80,8 @@ class Component:
     def filter_sigma(self, system: CR3BPSystem) -> float:
         return 0.0
 
-    def start(self, rng: np.random.Generator, system: CR3BPSystem) -> dict:
-        """Per-episode draws (direction, phase...)."""
+    def start(self, rng: np.random.Generator, system: CR3BPSystem, shared: dict) -> dict:
+        """Per-episode draws (direction, phase...); ``shared`` holds draws common to components."""
         return {}
 
     def held(self, episode: dict, rng: np.random.Generator, t0: float, h: float, n: int, system):
@@ -111,7 +118,7 @@ class BiasAcceleration(Component):
     def __post_init__(self):
         _check_nonneg(self.magnitude, "BiasAcceleration magnitude")
 
-    def start(self, rng, system):
+    def start(self, rng, system, shared):
         d = rng.standard_normal(3)
         return {"bias": self.magnitude * d / np.linalg.norm(d)}
 
@@ -139,8 +146,8 @@ class SolarRadiationPressure(Component):
         mps2 = self.reflectivity * SOLAR_PRESSURE_NPM2 * self.area_to_mass_m2_per_kg
         return mps2 / system.acceleration_unit_mps2
 
-    def start(self, rng, system):
-        return {"phase": rng.uniform(-math.pi, math.pi)}
+    def start(self, rng, system, shared):
+        return {"phase": _sun_phase(rng, shared)}
 
     def held(self, episode, rng, t0, h, n, system):
         th = episode["phase"] + SUN_RATE * (t0 + h * (np.arange(n) + 0.5))
@@ -155,8 +162,8 @@ class SolarRadiationPressure(Component):
 class SunGravity(Component):
     """The Sun's third-body gravity (bicircular model), phase drawn per episode."""
 
-    def start(self, rng, system):
-        return {"phase": rng.uniform(-math.pi, math.pi)}
+    def start(self, rng, system, shared):
+        return {"phase": _sun_phase(rng, shared)}
 
     def sun(self, episode, t0):
         return np.array([SUN_MASS, SUN_DISTANCE_LU, SUN_RATE, episode["phase"] + SUN_RATE * t0])
@@ -187,8 +194,9 @@ class Disturbance:
         return math.sqrt(sum(c.filter_sigma(system) ** 2 for c in self.components))
 
     def start(self, rng: np.random.Generator, system: CR3BPSystem) -> list[dict]:
-        """Per-episode draws of every component, in order."""
-        return [c.start(rng, system) for c in self.components]
+        """Per-episode draws of every component, in order (one Sun phase shared by all)."""
+        shared: dict = {}
+        return [c.start(rng, system, shared) for c in self.components]
 
     def interval(self, episodes, rng, t0: float, h: float, n: int, system):
         """(accel (n, 3) or None, sun (4,) or None) for the interval of n substeps from t0."""

@@ -94,30 +94,42 @@ def test_render_modes(monkeypatch):
         FamilyKeepingEnv(render_mode="ascii")
 
 
-def test_vector_env_matches_single_envs_bit_for_bit():
-    n = 3
-    venv = gym.make_vec(
-        "lunar_gym/L2Halo-v0", num_envs=n, vectorization_mode="vector_entry_point", revolutions=0.5
-    )
+@pytest.mark.parametrize(
+    "kwargs",
+    [{}, {"disturbance": "paper_biased", "estimate_bias": True}, {"disturbance": "sun"},
+     {"navigation": False, "observation": "truth"}],
+)  # fmt: skip
+def test_vector_env_matches_single_envs_bit_for_bit(kwargs):
+    # 9 envs: past the parallel kernels' block size; full-size random impulses end episodes at
+    # different steps, so active and autoresetting rows mix
+    n = 9
+    venv = gym.make_vec("lunar_gym/L2Halo-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                        revolutions=0.5, **kwargs)  # fmt: skip
     assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
-    singles = [gym.make("lunar_gym/L2Halo-v0", revolutions=0.5) for _ in range(n)]
+    singles = [gym.make("lunar_gym/L2Halo-v0", revolutions=0.5, **kwargs) for _ in range(n)]
     obs_v, _ = venv.reset(seed=10)
     obs_s = [e.reset(seed=10 + i)[0] for i, e in enumerate(singles)]
     assert np.array_equal(obs_v, np.stack(obs_s))
     rng = np.random.default_rng(0)
     done = np.zeros(n, dtype=bool)
-    for _ in range(14):  # past the end of the 10-step episodes: exercises the autoreset
-        acts = rng.uniform(-0.02, 0.02, (n, 3)).astype(np.float32)
+    resets = 0
+    for _ in range(25):
+        acts = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
         ov, rv, tv, trv, infos = venv.step(acts)
         for i, e in enumerate(singles):
             if done[i]:
-                o, _ = e.reset()
+                o, info = e.reset()
                 r, t, tr = 0.0, False, False
+                resets += 1
             else:
                 o, r, t, tr, info = e.step(acts[i])
-                assert np.array_equal(infos["true_state"][i], info["true_state"])
+                if t or tr:
+                    assert infos["is_success"][i] == info["is_success"]
             assert np.array_equal(ov[i], o) and rv[i] == r and tv[i] == t and trv[i] == tr
+            for key in ("true_state", "estimate", "covariance", "distance_km", "nees", "nis"):
+                assert np.array_equal(infos[key][i], info[key]), key
         done = tv | trv
+    assert resets > 0
 
 
 def _make_async():
@@ -202,7 +214,7 @@ def test_env_filter_is_consistent_over_50_runs(env_id):
     """
     from scipy.stats import chi2
 
-    env = gym.make(env_id, revolutions=2, tube_radius_km=5000)
+    env = gym.make(env_id, revolutions=2, tube_radius_km=20_000)
     ne, ni = [], []
     for seed in range(50):
         env.reset(seed=seed)
@@ -219,3 +231,65 @@ def test_env_filter_is_consistent_over_50_runs(env_id):
     assert lo < np.mean(ne) < hi
     lo, hi = chi2.ppf([0.025, 0.975], 3 * len(ni)) / len(ni)
     assert lo < np.mean(ni) < hi
+
+
+def test_distance_is_measured_in_state_space():
+    """On a planar family a position-only distance would be |z|; velocity errors must count too."""
+    env = gym.make("lunar_gym/L2Lyapunov-v0", revolutions=2)
+    sim = env.unwrapped._sim
+    env.reset(seed=0)
+    s = sim.system
+    beyond_z = False
+    for _ in range(15):
+        _, _, term, trunc, info = env.step(np.zeros(3, np.float32))
+        want = np.hypot(
+            info["position_distance_km"],
+            sim.velocity_weight * s.time_unit_s * info["velocity_distance_mps"] / 1e3,
+        )
+        assert info["distance_km"] == pytest.approx(want, rel=1e-9)
+        beyond_z |= info["distance_km"] > s.to_km(abs(info["true_state"][2])) + 1.0
+        if term or trunc:
+            break
+    assert beyond_z
+
+
+def test_reset_never_reports_an_ended_episode():
+    env = gym.make("lunar_gym/L2Halo-v0", tube_radius_km=15.0, initial_position_sigma_km=10.0)
+    for seed in range(20):
+        _, info = env.reset(seed=seed)
+        assert info["termination"] == ""
+
+
+def test_vector_env_input_checks():
+    from lunar_gym.envs import FamilyKeepingVectorEnv
+
+    with pytest.raises(ValueError, match="num_envs"):
+        FamilyKeepingVectorEnv(2.7)
+    venv = FamilyKeepingVectorEnv(2, revolutions=1)
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((2, 3), np.float32))
+    obs, _ = venv.reset(seed=np.int64(3))
+    again, _ = FamilyKeepingVectorEnv(2, revolutions=1).reset(seed=[3, 4])
+    assert np.array_equal(obs, again)
+
+
+def test_kernel_helpers_agree_with_their_reference_implementations():
+    """The env kernel's nu and NEES are second implementations: hold them to the first ones."""
+    from lunar_gym.envs.kernels import _nees6, _nu, nu_coefficients
+    from lunar_gym.navigation import nees
+
+    rng = np.random.default_rng(0)
+    for name in lunar_gym.families():
+        model = lunar_gym.load_family(name)
+        c = nu_coefficients(model.kind, model.libration_point_x, 1 - model.system.mu, model.branch)
+        states = model.evaluate(rng.uniform(*model.chi_range, 20), rng.uniform(-3, 3, 20))
+        states[:, :3] += 1e-3 * rng.standard_normal((20, 3))
+        want = model.nu_angle(states)
+        got = np.array([_nu(x, c) for x in states])
+        assert np.allclose(np.angle(np.exp(1j * (got - want))), 0, atol=1e-14), name
+    a = rng.standard_normal((5, 6, 6))
+    P = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(6)
+    e = rng.standard_normal((5, 6))
+    ref = nees(e, P, np.zeros((5, 6)))
+    got = [_nees6(e[i], P[i], np.empty((6, 6))) for i in range(5)]
+    assert np.allclose(got, ref, rtol=1e-12)

@@ -24,14 +24,13 @@ from lunar_gym.envs.kernels import nu_coefficients, score_observe, step_rows
 from lunar_gym.family_model import _MAX_ITER, _STEP_TOL, FamilyModel
 from lunar_gym.navigation import EKF, MeasurementModel, nees
 from lunar_gym.orbits.families import load_family
-from lunar_gym.perturbations import Disturbance, make_disturbance
+from lunar_gym.perturbations import BiasAcceleration, Disturbance, make_disturbance
 from lunar_gym.system import CR3BPSystem
 
 __all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_observation"]
 
 OBS_SIZE = 18
 _NO_SUN = np.zeros((0, 4))
-_POSITION_ONLY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])  # projection weights: the paper's Q
 _PROJECTION_TOL, _PROJECTION_ITER = _STEP_TOL, _MAX_ITER
 TERMINATION_REASONS = ("", "left_tube", "impact", "left_family_range", "diverged")
 
@@ -143,10 +142,17 @@ class Simulator:
         )
         self.dv_max = s.from_mps(config.dv_max_mps)
         self.tube = s.from_km(config.tube_radius_km)
+        # distance to the family in state space: a velocity error counts as the position error it
+        # makes over one radian of the orbit (the mean member period / 2 pi, TU)
+        self.velocity_weight = float(np.mean(members["period"])) / (2.0 * np.pi)
+        self._weights = np.array([1.0, 1.0, 1.0] + [self.velocity_weight] * 3)
         self.measurements = MeasurementModel(
             s, config.observer, config.range_sigma_km, config.los_sigma_arcsec
         )
-        self.accel_sigma = max(self.disturbance.filter_sigma(s), 1e-8)
+        comps = self.disturbance.components
+        if config.estimate_bias:  # the bias is a filter state: not process noise
+            comps = tuple(c for c in comps if not isinstance(c, BiasAcceleration))
+        self.accel_sigma = max(Disturbance(comps).filter_sigma(s), 1e-8)
         self.n_est = 9 if config.estimate_bias else 6
         # one filter for every row; each row passes its own interval (dt) at every step
         self.ekf = EKF(
@@ -195,7 +201,6 @@ class Simulator:
         self._reward = np.zeros(n)
         self._terminated = np.zeros(n, dtype=bool)
         self._truncated = np.zeros(n, dtype=bool)
-        self.velocity_distance = np.zeros(n)
         self.point = np.zeros((n, 6))
         self.epoint = np.zeros((n, 6))
         self.dv_total = np.zeros(n)
@@ -249,23 +254,32 @@ class Simulator:
         self._project(rows)
         self._nees(rows)
         self._score()  # observations of the new episodes (their reward and flags are unused)
+        self.reason[rows] = 0  # a new episode has not ended, wherever it starts
 
     def _nees(self, rows) -> None:
         if self.config.navigation:
             self.nees[rows] = nees(self.est[rows, :6], self.cov[rows, :6, :6], self.truth[rows])
 
     def _project(self, rows) -> None:
-        model = self.model
-        p = model.project(self.truth[rows], self.chi[rows], model.nu_angle(self.truth[rows]))
+        model, vw = self.model, self.velocity_weight
+        p = model.project(
+            self.truth[rows], self.chi[rows], model.nu_angle(self.truth[rows]), velocity_weight=vw
+        )
         self.chi[rows], self.nu[rows] = p.chi, p.nu
-        self.distance[rows], self.velocity_distance[rows] = p.distance, p.velocity_distance
+        self._dist[rows, 0], self._dist[rows, 1] = p.distance, p.velocity_distance
+        self._set_distance(rows)
         self.point[rows] = p.point
         if self.config.observation == "truth":
             self.echi[rows], self.enu[rows], self.epoint[rows] = p.chi, p.nu, p.point
             return
         e = self.est[rows, :6]
-        q = model.project(e, self.echi[rows], model.nu_angle(e))
+        q = model.project(e, self.echi[rows], model.nu_angle(e), velocity_weight=vw)
         self.echi[rows], self.enu[rows], self.epoint[rows] = q.chi, q.nu, q.point
+
+    def _set_distance(self, rows) -> None:
+        """The state-space distance to the family: sqrt(|dr|^2 + (w |dv|)^2), LU."""
+        dr, dvel = self._dist[rows, 0], self._dist[rows, 1]
+        self.distance[rows] = np.sqrt(dr**2 + (self.velocity_weight * dvel) ** 2)
 
     def step(self, actions: np.ndarray, active=None):
         """Advance the ``active`` rows (default all) one interval.
@@ -300,13 +314,12 @@ class Simulator:
         self.reason[rows] = 0
         step_rows(
             rows, self.truth, self.est, self.cov, dv, self.dt, n_sub, s.mu, acc,
-            sun if has_sun else _NO_SUN, noise, cfg.navigation, self.ekf._prm, n_sub,
-            self._meas, self.model._packed, _POSITION_ONLY, _PROJECTION_TOL, _PROJECTION_ITER,
+            sun if has_sun else _NO_SUN, noise, cfg.navigation, self.ekf._prm,
+            self._meas, self.model._packed, self._weights, _PROJECTION_TOL, _PROJECTION_ITER,
             self._nuc, self.chi, self.nu, self.echi, self.enu, self.point, self.epoint,
             self._dist, self.nis, self.nees, self.reason, cfg.observation == "estimate",
         )  # fmt: skip
-        self.distance[rows] = self._dist[rows, 0]
-        self.velocity_distance[rows] = self._dist[rows, 1]
+        self._set_distance(rows)
         self.t[rows] += self.dt[rows]
         self.steps[rows] += 1
         return self._score()
@@ -315,7 +328,7 @@ class Simulator:
         """Termination, reward and observations of every row (one kernel call)."""
         src = self.truth if self.config.observation == "truth" else self.est
         score_observe(
-            src, self.cov, self.chi, self.echi, self.enu, self.epoint, self.distance, self.last_dv,
+            self.truth, src, self.cov, self.chi, self.echi, self.enu, self.epoint, self.distance, self.last_dv,
             self.steps, self.max_steps, self.reason, self._score_prm, self._obs, self._reward,
             self._terminated, self._truncated,
         )  # fmt: skip
@@ -336,6 +349,8 @@ class Simulator:
             "chi": self.chi[rows].copy(),
             "nu": self.nu[rows].copy(),
             "distance_km": s.to_km(self.distance[rows]),
+            "position_distance_km": s.to_km(self._dist[rows, 0]),
+            "velocity_distance_mps": s.to_mps(self._dist[rows, 1]),
             "dv_mps": s.to_mps(self.last_dv[rows]),
             "dv_total_mps": s.to_mps(self.dv_total[rows]),
             "time_days": s.to_days(self.t[rows]),

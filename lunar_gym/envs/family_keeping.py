@@ -52,12 +52,17 @@ class FamilyKeepingEnv(gym.Env):
 
     :meth:`decode_observation` returns the estimated state (nondimensional) from an observation: a
     model-based policy needs nothing else (the float32 rounding is below 10 m and 0.1 mm/s).
+    The nearest family point is the one in the state-space metric of the Rewards section.
 
     ## Rewards
 
-    ``r = -(d / distance_scale_km)^2 - dv_weight * |dV| / dv_scale_mps`` with d the position distance
-    of the TRUE state to the nearest family point in km (defaults: 10 km, 0.1 m/s, weight 1), so
-    returns are comparable between families. On termination the step also pays
+    ``r = -(d / distance_scale_km)^2 - dv_weight * |dV| / dv_scale_mps`` with d the distance of the
+    TRUE state to the nearest family point in km (defaults: 10 km, 0.1 m/s, weight 1), so returns
+    are comparable between families. The distance is taken in state space,
+    d = sqrt(|dr|^2 + (w |dv|)^2) with w = (mean member period) / 2 pi: a velocity error counts as
+    the position error it makes over one radian of the orbit (about 0.5 m/s per 100 km on the
+    L2 halo family). A position-only distance would be blind to speed errors, and on a planar
+    family it would reduce to |z|. ``info`` also gives both parts. On termination the step also pays
     ``(tube_radius_km / distance_scale_km)^2`` for the terminating step and each step left, more than
     staying at the tube's edge would have cost.
 
@@ -70,9 +75,12 @@ class FamilyKeepingEnv(gym.Env):
 
     ## Episode End
 
-    Terminated when the true distance to the family exceeds ``tube_radius_km``, on impact with the Moon
-    or the Earth, or when the nearest family point sits at an end of the family's chi range with the
-    state more than 5% of the tube radius away (left the family's range). Truncated after
+    Terminated (``info["termination"]``) when the true distance to the family exceeds
+    ``tube_radius_km`` ("left_tube"), when the true state is inside the Moon or the Earth at the end
+    of an interval ("impact"), when the nearest family point sits at an end of the family's chi
+    range with the state more than 5% of the tube radius away ("left_family_range"), or when the
+    truth cannot be propagated (it reached a primary within the interval) or the filter fails
+    ("diverged"; the state reported is then the last good one). Truncated after
     ``revolutions * impulses_per_rev`` steps; ``info["is_success"]`` is then True.
 
     ## Arguments
@@ -100,8 +108,10 @@ class FamilyKeepingEnv(gym.Env):
       the xy, xz and yz projections) or ``"human"`` (the same in a matplotlib window).
 
     ``info`` holds ``true_state`` and ``estimate`` (6 nondimensional numbers each), ``covariance``
-    (6 x 6), ``chi``, ``nu``, ``distance_km``, ``dv_mps``, ``dv_total_mps``, ``time_days``, ``nees``,
-    ``nis``, ``termination`` (reason, or "") and, at the end of an episode, ``is_success``.
+    (6 x 6), ``chi``, ``nu``, ``distance_km`` (with its parts ``position_distance_km`` and
+    ``velocity_distance_mps``), ``dv_mps``, ``dv_total_mps``, ``time_days``, ``nees``, ``nis``,
+    ``termination`` (reason, or "") and, at the end of an episode, ``is_success``; with
+    ``estimate_bias=True`` also ``bias_estimate`` (LU/TU^2) and ``bias_covariance`` (3 x 3).
 
     ## Version History
 
@@ -190,6 +200,8 @@ class FamilyKeepingEnv(gym.Env):
     def render(self):
         if self._renderer is None:
             return None
+        if not self._started:
+            raise RuntimeError("call reset() before render()")
         if self.render_mode == "rgb_array":
             return self._renderer.frame()
         self._renderer.show()

@@ -62,11 +62,24 @@ def _nees6(e, P, work):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _project_one_row(model, x, w, tol, max_iter, chi0, nuc, start, cn, piece, pt, dd, conv):
+    """Project the state x (1, 6) from (chi0, its own nu); results in cn, pt, dd."""
+    start[0, 0] = chi0
+    start[0, 1] = _nu(x[0], nuc)
+    _project_rows(model, x, w, start, tol, max_iter, 0, 1, cn, piece, pt, dd, conv)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _rows(
-    r0, r1, rows, truth, est, cov, dv, dt, nsub, mu, acc, sun, noise, nav, prm, nsub_f, meas,
-    model, w, tol, max_iter, nuc, chi, nu, echi, enu, point, epoint, dist, nis, nees, status,
-    project_est,
+    r0, r1, rows, truth, est, cov, dv, dt, nsub, mu, acc, sun, noise, nav, prm, meas, model, w,
+    tol, max_iter, nuc, chi, nu, echi, enu, point, epoint, dist, nis, nees, status, project_est,
 ):  # fmt: skip
+    """Rows r0 <= r < r1 of ``rows``: impulse, truth, measurement and EKF, projections, NEES.
+
+    A row whose truth cannot be propagated (it reached a primary) keeps its pre-step state and is
+    marked diverged (status 4); so is a row whose filter step fails. The truth is projected in
+    every case, so the distance reported is always that of the state reported.
+    """
     n = est.shape[1]
     x_new = np.empty(6)
     xo = np.empty(n)
@@ -80,11 +93,11 @@ def _rows(
     conv = np.empty(1, dtype=np.bool_)
     work = np.empty((6, 6))
     e = np.empty(6)
+    xe = np.empty((1, 6))
     for r in range(r0, r1):
         i = rows[r]
         for k in range(3):
             truth[i, 3 + k] += dv[r, k]
-            est[i, 3 + k] += dv[r, k]
         h = dt[i] / nsub
         if sun.shape[0] == 0:
             _rk4_core(truth[i], h, nsub, mu, acc[r], None, x_new)
@@ -93,22 +106,30 @@ def _rows(
         ok = True
         for k in range(6):
             ok = ok and math.isfinite(x_new[k])
-        if not ok:
-            status[i] = 4  # hit a primary: the row keeps its state and ends
-            continue
+        if ok:
+            for k in range(6):
+                truth[i, k] = x_new[k]
+            for k in range(3):
+                est[i, 3 + k] += dv[r, k]
+        else:  # reached a primary within the interval: undo the impulse, keep the state, end
+            for k in range(3):
+                truth[i, 3 + k] -= dv[r, k]
+            status[i] = 4
+        _project_one_row(model, truth[i : i + 1], w, tol, max_iter, chi[i], nuc, start, cn,
+                         piece, pt, dd, conv)  # fmt: skip
+        chi[i], nu[i] = cn[0, 0], cn[0, 1]
+        dist[i, 0], dist[i, 1] = dd[0, 0], dd[0, 1]
         for k in range(6):
-            truth[i, k] = x_new[k]
+            point[i, k] = pt[0, k]
+        if not ok:
+            continue
         if nav:
-            if (
-                _measure_batch(truth[i : i + 1], noise[r : r + 1], meas[:3], meas[3], meas[4], z)
-                >= 0
-            ):
-                status[i] = 4
-                continue
-            code, q = _ekf_one(
-                est[i], cov[i], z[0], prm, dt[i] / nsub_f, nsub_f, _MODE_STEP, xo, Po
-            )
-            if code != 0:
+            bad = _measure_batch(truth[i : i + 1], noise[r : r + 1], meas[:3], meas[3], meas[4], z)
+            code, q = (
+                (1, 0.0) if bad >= 0
+                else _ekf_one(est[i], cov[i], z[0], prm, h, nsub, _MODE_STEP, xo, Po)
+            )  # fmt: skip
+            if code != 0:  # the filter failed (not the truth): the episode ends as diverged
                 status[i] = 4
                 continue
             nis[i] = q
@@ -122,20 +143,11 @@ def _rows(
         else:
             for k in range(6):
                 est[i, k] = truth[i, k]
-        start[0, 0] = chi[i]
-        start[0, 1] = _nu(truth[i], nuc)
-        _project_rows(
-            model, truth[i : i + 1], w, start, tol, max_iter, 0, 1, cn, piece, pt, dd, conv
-        )
-        chi[i], nu[i] = cn[0, 0], cn[0, 1]
-        dist[i, 0], dist[i, 1] = dd[0, 0], dd[0, 1]
-        for k in range(6):
-            point[i, k] = pt[0, k]
         if project_est:
-            xe = est[i, :6].copy().reshape(1, 6)
-            start[0, 0] = echi[i]
-            start[0, 1] = _nu(xe[0], nuc)
-            _project_rows(model, xe, w, start, tol, max_iter, 0, 1, cn, piece, pt, dd, conv)
+            for k in range(6):
+                xe[0, k] = est[i, k]
+            _project_one_row(model, xe, w, tol, max_iter, echi[i], nuc, start, cn, piece, pt, dd,
+                             conv)  # fmt: skip
             echi[i], enu[i] = cn[0, 0], cn[0, 1]
             for k in range(6):
                 epoint[i, k] = pt[0, k]
@@ -147,15 +159,15 @@ def _rows(
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def _rows_parallel(
-    rows, truth, est, cov, dv, dt, nsub, mu, acc, sun, noise, nav, prm, nsub_f, meas, model, w,
-    tol, max_iter, nuc, chi, nu, echi, enu, point, epoint, dist, nis, nees, status, project_est,
+    rows, truth, est, cov, dv, dt, nsub, mu, acc, sun, noise, nav, prm, meas, model, w, tol,
+    max_iter, nuc, chi, nu, echi, enu, point, epoint, dist, nis, nees, status, project_est,
 ):  # fmt: skip
     m = rows.shape[0]
     for b in numba.prange((m + BLOCK - 1) // BLOCK):
         _rows(
             b * BLOCK, min(m, (b + 1) * BLOCK), rows, truth, est, cov, dv, dt, nsub, mu, acc, sun,
-            noise, nav, prm, nsub_f, meas, model, w, tol, max_iter, nuc, chi, nu, echi, enu, point,
-            epoint, dist, nis, nees, status, project_est,
+            noise, nav, prm, meas, model, w, tol, max_iter, nuc, chi, nu, echi, enu, point, epoint,
+            dist, nis, nees, status, project_est,
         )  # fmt: skip
 
 
@@ -168,11 +180,12 @@ def step_rows(rows, *args) -> None:
 
 
 @numba.njit(cache=True)
-def score_observe(src, cov, chi, echi, enu, epoint, dist, last_dv, steps, max_steps, reason, prm,
-                  obs, reward, terminated, truncated):  # fmt: skip
+def score_observe(truth, src, cov, chi, echi, enu, epoint, dist, last_dv, steps, max_steps, reason,
+                  prm, obs, reward, terminated, truncated):  # fmt: skip
     """Termination, reward and the float32 observation of every row (see the env manual).
 
-    ``src`` is what the observation is built from (estimate or truth); ``prm`` holds, in order: the
+    Termination looks at ``truth``; ``src`` is what the observation is built from (estimate or
+    truth); ``prm`` holds, in order: the
     Moon's and the Earth's x and radii (LU), chi_lo, chi_hi, the tube radius and distance scale (LU),
     the dV weight and scale (VU), x_L, the four observation scales, and 1.0 when the covariance is to
     be reported (0.0 with the truth or without navigation).
@@ -190,7 +203,7 @@ def score_observe(src, cov, chi, echi, enu, epoint, dist, last_dv, steps, max_st
     s0, s1, s2, s3, with_cov = prm[11], prm[12], prm[13], prm[14], prm[15]
     for i in range(src.shape[0]):
         d = dist[i]
-        x, y, z = src[i, 0], src[i, 1], src[i, 2]
+        x, y, z = truth[i, 0], truth[i, 1], truth[i, 2]
         if reason[i] == 0:
             if d > tube:
                 reason[i] = 1
@@ -207,9 +220,9 @@ def score_observe(src, cov, chi, echi, enu, epoint, dist, last_dv, steps, max_st
         if terminated[i]:
             r -= (tube / dscale) ** 2 * (max(max_steps[i] - steps[i], 0) + 1)
         reward[i] = r
-        obs[i, 0] = (x - xl) / s0
-        obs[i, 1] = y / s0
-        obs[i, 2] = z / s0
+        obs[i, 0] = (src[i, 0] - xl) / s0
+        obs[i, 1] = src[i, 1] / s0
+        obs[i, 2] = src[i, 2] / s0
         for k in range(3):
             obs[i, 3 + k] = src[i, 3 + k] / s1
             obs[i, 6 + k] = (src[i, k] - epoint[i, k]) / s2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from typing import Any
 
 import numpy as np
@@ -37,6 +38,8 @@ class FamilyKeepingVectorEnv(VectorEnv):
                 f"unknown argument(s) {sorted(unknown)}; valid: {sorted(EnvConfig.__dataclass_fields__)}"
             )
         self.config = EnvConfig(**kwargs)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
         self._sim = Simulator(self.config, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -47,6 +50,7 @@ class FamilyKeepingVectorEnv(VectorEnv):
         self._rngs = [seeding.np_random()[0] for _ in range(self.num_envs)]
         self._sim._rngs = self._rngs
         self._needs_reset = np.ones(self.num_envs, dtype=bool)
+        self._started = False
 
     @property
     def model(self):
@@ -58,17 +62,21 @@ class FamilyKeepingVectorEnv(VectorEnv):
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:
-            seeds = (
-                [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
-            )
+            if isinstance(seed, numbers.Integral):
+                seeds = [int(seed) + i for i in range(self.num_envs)]
+            else:
+                seeds = [int(x) for x in seed]
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed must be an int or {self.num_envs} ints, got {seed!r}")
             self._rngs[:] = [seeding.np_random(s)[0] for s in seeds]
         self._sim.reset_rows(range(self.num_envs), self._rngs)
         self._needs_reset[:] = False
+        self._started = True
         return self._sim.observations(), self._infos(np.arange(self.num_envs))
 
     def step(self, actions):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (self.num_envs, 3) or not np.all(np.isfinite(a)):
             raise ValueError(

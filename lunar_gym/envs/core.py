@@ -31,16 +31,15 @@ __all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_observation"]
 
 OBS_SIZE = 18
 _NO_SUN = np.zeros((0, 4))
-_PROJECTION_TOL, _PROJECTION_ITER = _STEP_TOL, _MAX_ITER
 TERMINATION_REASONS = ("", "left_tube", "impact", "left_family_range", "diverged")
 
 
-def _number(value, name: str, lo: float = 0.0, strict: bool = True, allow_inf=False) -> float:
+def _number(value, name: str, lo: float = 0.0, strict: bool = True) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number, got {value!r}") from None
-    ok = (math.isfinite(v) or (allow_inf and v == math.inf)) and (v > lo if strict else v >= lo)
+    ok = math.isfinite(v) and (v > lo if strict else v >= lo)
     if not ok:
         rel = ">" if strict else ">="
         raise ValueError(f"{name} must be a finite number {rel} {lo:g}, got {value!r}")
@@ -154,21 +153,21 @@ class Simulator:
             comps = tuple(c for c in comps if not isinstance(c, BiasAcceleration))
         self.accel_sigma = max(Disturbance(comps).filter_sigma(s), 1e-8)
         self.n_est = 9 if config.estimate_bias else 6
-        # one filter for every row; each row passes its own interval (dt) at every step
+        # one filter for every row; each row passes its own interval at every step, so the dt given
+        # here (1 TU) is never used
         self.ekf = EKF(
             1.0, config.substeps, s, self.measurements, accel_sigma=self.accel_sigma,
             estimate_bias=config.estimate_bias,
         )  # fmt: skip
-        lo, hi = self.model.chi_range
+        m = self.model
+        lo, hi = m.chi_range
         pad = config.start_margin * (hi - lo)
         self.start_range = (lo + pad, hi - pad)
         self._meas = np.concatenate(
             [self.measurements.observer_position,
              [self.measurements.range_sigma, self.measurements.los_sigma]]
         )  # fmt: skip
-        m = self.model
         self._nuc = nu_coefficients(m.kind, m.libration_point_x, 1.0 - s.mu, m.branch)
-        lo, hi = m.chi_range
         report_cov = config.navigation and config.observation == "estimate"
         self._score_prm = np.array(
             [
@@ -315,7 +314,7 @@ class Simulator:
         step_rows(
             rows, self.truth, self.est, self.cov, dv, self.dt, n_sub, s.mu, acc,
             sun if has_sun else _NO_SUN, noise, cfg.navigation, self.ekf._prm,
-            self._meas, self.model._packed, self._weights, _PROJECTION_TOL, _PROJECTION_ITER,
+            self._meas, self.model._packed, self._weights, _STEP_TOL, _MAX_ITER,
             self._nuc, self.chi, self.nu, self.echi, self.enu, self.point, self.epoint,
             self._dist, self.nis, self.nees, self.reason, cfg.observation == "estimate",
         )  # fmt: skip

@@ -43,10 +43,6 @@ class SymmetricOrbitProblem:
     mu: float
     spatial: bool
 
-    @property
-    def n_unknowns(self) -> int:
-        return 4 if self.spatial else 3
-
     def state(self, u) -> np.ndarray:
         """The 6-state at the crossing described by ``u``."""
         if self.spatial:

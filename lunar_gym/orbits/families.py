@@ -276,8 +276,9 @@ def _other_crossing(problem: SymmetricOrbitProblem, u) -> np.ndarray:
     return problem.unknowns(xh, 2.0 * u[-1])
 
 
-def _stop_test(prob: SymmetricOrbitProblem, r_min: float, max_period: float = math.inf):
-    """The continuation's stop test: perilune radius below ``r_min`` or period above ``max_period``."""
+def _follow(prob, u, direction, ds_min, ds_max, r_min, max_period, progress, label) -> np.ndarray:
+    """Continue from the converged member u until the perilune radius falls below ``r_min`` or the
+    period exceeds ``max_period`` (or the continuation stops converging); rows of unknowns."""
 
     def stop(v):
         if 2.0 * v[-1] > max_period:
@@ -286,7 +287,12 @@ def _stop_test(prob: SymmetricOrbitProblem, r_min: float, max_period: float = ma
             return "perilune_altitude"
         return None
 
-    return stop
+    res = continue_family(
+        prob.residual, u, direction, ds=1e-3, ds_min=ds_min, ds_max=ds_max, max_members=5000,
+        stop=stop, progress=progress,
+    )  # fmt: skip
+    log.info("%s: %d members, stopped by %s", label, len(res.points), res.reason)
+    return res.points
 
 
 def continue_lyapunov(
@@ -308,21 +314,8 @@ def continue_lyapunov(
     side = 1.0 if xl < 1.0 - mu else -1.0
     r_min = system.from_km(system.secondary_radius_km + min_altitude_km)
 
-    stop = _stop_test(prob, r_min, max_period)
-
-    res = continue_family(
-        prob.residual,
-        u,
-        np.array([side, 0.0, 0.0]),
-        ds=1e-3,
-        ds_min=1e-7,
-        ds_max=ds_max,
-        max_members=5000,
-        stop=stop,
-        progress=progress,
-    )
-    log.info("L%d Lyapunov: %d members, stopped by %s", point, len(res.points), res.reason)
-    return res.points
+    return _follow(prob, u, np.array([side, 0.0, 0.0]), 1e-7, ds_max, r_min, max_period, progress,
+                   f"L{point} Lyapunov")  # fmt: skip
 
 
 def _bifurcation(system: CR3BPSystem, point: int, lyap: np.ndarray):
@@ -364,21 +357,8 @@ def continue_halo(
     u, _ = newton(prob.residual, np.array([ub[0], 1e-3, ub[1], ub[2]]), fixed=1)
     r_min = system.from_km(system.secondary_radius_km + min_altitude_km)
 
-    stop = _stop_test(prob, r_min)
-
-    res = continue_family(
-        prob.residual,
-        u,
-        np.array([0.0, 1.0, 0.0, 0.0]),
-        ds=1e-3,
-        ds_min=1e-8,
-        ds_max=ds_max,
-        max_members=5000,
-        stop=stop,
-        progress=progress,
-    )
-    log.info("L%d halo: %d members, stopped by %s", point, len(res.points), res.reason)
-    return res.points
+    return _follow(prob, u, np.array([0.0, 1.0, 0.0, 0.0]), 1e-8, ds_max, r_min, math.inf,
+                   progress, f"L{point} halo")  # fmt: skip
 
 
 def _corrected_on_plane(prob: SymmetricOrbitProblem, u_pred, t) -> np.ndarray:

@@ -5,7 +5,7 @@ evaluate_policy`` and the project's own rollouts accept NMPC and RL agents alike
 
     action, state = policy.predict(observation, state=None, episode_start=None, deterministic=True)
 
-``observation`` is one observation (shape (18,)) or a batch (n, 18); the action has the matching
+``observation`` is one observation (shape (19,)) or a batch (n, 19); the action has the matching
 shape (3,) or (n, 3), in the env's action units ([-1, 1] per axis, times ``dv_max_mps``).
 ``reset()`` is called at the start of an episode (``predict`` also resets the rows whose
 ``episode_start`` is True).

@@ -11,12 +11,12 @@ from controllers import Policy, ZeroPolicy
 def test_zero_policy_follows_the_protocol_and_shapes():
     p = ZeroPolicy()
     assert isinstance(p, Policy)
-    a, s = p.predict(np.zeros(18, np.float32))
+    a, s = p.predict(np.zeros(19, np.float32))
     assert a.shape == (3,) and s is None and not a.any()
-    a, _ = p.predict(np.zeros((4, 18), np.float32), episode_start=np.ones(4, bool))
+    a, _ = p.predict(np.zeros((4, 19), np.float32), episode_start=np.ones(4, bool))
     assert a.shape == (4, 3)
     with pytest.raises(ValueError, match="observation"):
-        p.predict(np.full(18, np.nan))
+        p.predict(np.full(19, np.nan))
 
 
 def test_zero_policy_through_sb3_evaluate_policy():

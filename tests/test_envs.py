@@ -142,7 +142,7 @@ def test_async_vector_env_with_spawn():
     try:
         obs, _ = venv.reset(seed=0)
         obs2, r, term, trunc, infos = venv.step(np.zeros((2, 3), np.float32))
-        assert obs.shape == (2, 18) and np.all(np.isfinite(obs2)) and r.shape == (2,)
+        assert obs.shape == (2, 19) and np.all(np.isfinite(obs2)) and r.shape == (2,)
     finally:
         venv.close()
     del ctx
@@ -158,7 +158,7 @@ def test_registration_is_idempotent_and_ids_work_from_a_fresh_process():
         "o, i = e.reset(seed=0); print(o.shape, i['distance_km'] < 100)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "(18,) True"
+    assert out.stdout.strip() == "(19,) True"
 
 
 def test_decode_observation_recovers_the_estimate():
@@ -176,6 +176,11 @@ def test_decode_observation_recovers_the_estimate():
         )
         < 0.01
     )
+    # the control interval, exact to float32 rounding, for the episode's starting member
+    ts = env.unwrapped.decode_control_interval(obs)
+    assert abs(ts / env.unwrapped.control_interval - 1.0) < 1e-6
+    env.reset(seed=6)
+    assert env.unwrapped.control_interval != pytest.approx(ts, rel=1e-4)
 
 
 def test_nothing_non_finite_leaves_step_and_bad_input_is_rejected():

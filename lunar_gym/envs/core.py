@@ -27,9 +27,9 @@ from lunar_gym.orbits.families import load_family
 from lunar_gym.perturbations import BiasAcceleration, Disturbance, make_disturbance
 from lunar_gym.system import CR3BPSystem
 
-__all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_observation"]
+__all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_control_interval", "decode_observation"]
 
-OBS_SIZE = 18
+OBS_SIZE = 19
 _NO_SUN = np.zeros((0, 4))
 TERMINATION_REASONS = ("", "left_tube", "impact", "left_family_range", "diverged")
 
@@ -109,13 +109,21 @@ class EnvConfig:
 
 
 def decode_observation(obs, model: FamilyModel, scales: np.ndarray) -> np.ndarray:
-    """The estimated state (6,) or (N, 6), nondimensional, from observations (see the env manual)."""
+    """The estimated state (6,) or (N, 6), nondimensional, from observations (see the env manual).
+
+    The control interval is :func:`decode_control_interval`'s."""
     o = np.asarray(obs, dtype=np.float64)
     xl = np.array([model.libration_point_x, 0.0, 0.0])
     out = np.empty(o.shape[:-1] + (6,))
     out[..., :3] = xl + o[..., 0:3] * scales[0]
     out[..., 3:] = o[..., 3:6] * scales[1]
     return out
+
+
+def decode_control_interval(obs, nominal_interval: float) -> np.ndarray:
+    """The episode's control interval Ts (TU) from observations: scalar or (N,)."""
+    o = np.asarray(obs, dtype=np.float64)
+    return nominal_interval * (1.0 + o[..., 18])
 
 
 class Simulator:
@@ -144,6 +152,8 @@ class Simulator:
         # distance to the family in state space: a velocity error counts as the position error it
         # makes over one radian of the orbit (the mean member period / 2 pi, TU)
         self.velocity_weight = float(np.mean(members["period"])) / (2.0 * np.pi)
+        # observation 18 gives each episode's control interval relative to this one (TU)
+        self.nominal_interval = float(np.mean(members["period"])) / config.impulses_per_rev
         self._weights = np.array([1.0, 1.0, 1.0] + [self.velocity_weight] * 3)
         self.measurements = MeasurementModel(
             s, config.observer, config.range_sigma_km, config.los_sigma_arcsec
@@ -174,7 +184,7 @@ class Simulator:
                 1.0 - s.mu, s.from_km(s.secondary_radius_km), -s.mu, s.from_km(s.primary_radius_km),
                 lo, hi, self.tube, s.from_km(config.distance_scale_km), config.dv_weight,
                 s.from_mps(config.dv_scale_mps), m.libration_point_x, *self.scales,
-                1.0 if report_cov else 0.0,
+                1.0 if report_cov else 0.0, self.nominal_interval,
             ]
         )  # fmt: skip
         self._rngs: list = []  # one Generator per row, set by the env that owns the simulator
@@ -328,7 +338,7 @@ class Simulator:
         src = self.truth if self.config.observation == "truth" else self.est
         score_observe(
             self.truth, src, self.cov, self.chi, self.echi, self.enu, self.epoint, self.distance, self.last_dv,
-            self.steps, self.max_steps, self.reason, self._score_prm, self._obs, self._reward,
+            self.steps, self.max_steps, self.reason, self.dt, self._score_prm, self._obs, self._reward,
             self._terminated, self._truncated,
         )  # fmt: skip
         return self._reward.copy(), self._terminated.copy(), self._truncated.copy()

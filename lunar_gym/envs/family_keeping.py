@@ -8,7 +8,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lunar_gym.envs.core import OBS_SIZE, EnvConfig, Simulator, decode_observation
+from lunar_gym.envs.core import (
+    OBS_SIZE,
+    EnvConfig,
+    Simulator,
+    decode_control_interval,
+    decode_observation,
+)
 from lunar_gym.envs.render import Renderer
 
 __all__ = ["FamilyKeepingEnv"]
@@ -35,7 +41,7 @@ class FamilyKeepingEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box(-inf, inf, (18,), float32)``, built from the filter's estimate (or the truth with
+    ``Box(-inf, inf, (19,), float32)``, built from the filter's estimate (or the truth with
     ``observation="truth"``), entries of order one:
 
     | index | meaning | scale |
@@ -49,9 +55,11 @@ class FamilyKeepingEnv(gym.Env):
     | 15 | filter position sigma (RMS per axis) | ``tube_radius_km`` |
     | 16 | filter velocity sigma (RMS per axis) | ``dv_max_mps`` |
     | 17 | elapsed fraction of the episode, mapped to [-1, 1] | |
+    | 18 | control interval Ts of the episode, relative to the nominal one, minus 1 | mean period / ``impulses_per_rev`` |
 
     :meth:`decode_observation` returns the estimated state (nondimensional) from an observation: a
-    model-based policy needs nothing else (the float32 rounding is below 10 m and 0.1 mm/s).
+    model-based policy needs nothing else (the float32 rounding is below 10 m and 0.1 mm/s), and
+    :meth:`decode_control_interval` its Ts (TU; entry 18 varies with the starting member).
     The nearest family point is the one in the state-space metric of the Rewards section.
 
     ## Rewards
@@ -124,7 +132,7 @@ class FamilyKeepingEnv(gym.Env):
     >>> env = gym.make("lunar_gym/L2Halo-v0")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, round(info["distance_km"]) < 100
-    ((18,), True)
+    ((19,), True)
     >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     """
 
@@ -166,6 +174,10 @@ class FamilyKeepingEnv(gym.Env):
     def decode_observation(self, obs) -> np.ndarray:
         """The estimated state (6,) (nondimensional) encoded in an observation."""
         return decode_observation(obs, self._sim.model, self._sim.scales)
+
+    def decode_control_interval(self, obs):
+        """The episode's control interval Ts (TU) encoded in an observation (entry 18)."""
+        return decode_control_interval(obs, self._sim.nominal_interval)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -181,14 +181,15 @@ def step_rows(rows, *args) -> None:
 
 @numba.njit(cache=True)
 def score_observe(truth, src, cov, chi, echi, enu, epoint, dist, last_dv, steps, max_steps, reason,
-                  prm, obs, reward, terminated, truncated):  # fmt: skip
+                  dt, prm, obs, reward, terminated, truncated):  # fmt: skip
     """Termination, reward and the float32 observation of every row (see the env manual).
 
     Termination looks at ``truth``; ``src`` is what the observation is built from (estimate or
     truth); ``prm`` holds, in order: the
     Moon's and the Earth's x and radii (LU), chi_lo, chi_hi, the tube radius and distance scale (LU),
-    the dV weight and scale (VU), x_L, the four observation scales, and 1.0 when the covariance is to
-    be reported (0.0 with the truth or without navigation).
+    the dV weight and scale (VU), x_L, the four observation scales, 1.0 when the covariance is to
+    be reported (0.0 with the truth or without navigation) and the nominal control interval (TU; the
+    mean member period / impulses per revolution) that ``dt``, each row's interval, is relative to.
     """
     moon_x, moon_r, earth_x, earth_r = prm[0], prm[1], prm[2], prm[3]
     lo, hi, tube, dscale, w_dv, dvscale, xl = (
@@ -200,7 +201,7 @@ def score_observe(truth, src, cov, chi, echi, enu, epoint, dist, last_dv, steps,
         prm[9],
         prm[10],
     )
-    s0, s1, s2, s3, with_cov = prm[11], prm[12], prm[13], prm[14], prm[15]
+    s0, s1, s2, s3, with_cov, dt_ref = prm[11], prm[12], prm[13], prm[14], prm[15], prm[16]
     for i in range(src.shape[0]):
         d = dist[i]
         x, y, z = truth[i, 0], truth[i, 1], truth[i, 2]
@@ -237,3 +238,4 @@ def score_observe(truth, src, cov, chi, echi, enu, epoint, dist, last_dv, steps,
             obs[i, 15] = 0.0
             obs[i, 16] = 0.0
         obs[i, 17] = 2.0 * steps[i] / max_steps[i] - 1.0
+        obs[i, 18] = dt[i] / dt_ref - 1.0

@@ -11,7 +11,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from lunar_gym.envs.core import OBS_SIZE, EnvConfig, Simulator, decode_observation
+from lunar_gym.envs.core import (
+    OBS_SIZE,
+    EnvConfig,
+    Simulator,
+    decode_control_interval,
+    decode_observation,
+)
 
 __all__ = ["FamilyKeepingVectorEnv"]
 
@@ -59,6 +65,10 @@ class FamilyKeepingVectorEnv(VectorEnv):
     def decode_observation(self, obs) -> np.ndarray:
         """Estimated states (N, 6) from a batch of observations."""
         return decode_observation(obs, self._sim.model, self._sim.scales)
+
+    def decode_control_interval(self, obs):
+        """The episode's control interval Ts (TU) encoded in an observation (entry 18)."""
+        return decode_control_interval(obs, self._sim.nominal_interval)
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:

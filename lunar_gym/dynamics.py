@@ -638,26 +638,82 @@ def casadi_eom(mu: float):
     )
 
 
-def casadi_rk4(mu: float, dt: float, n_steps: int):
+def _casadi_rk4_substep(mu: float):
+    """One RK4 substep as SX: ``Function('rk4_step', [x(6), h, a(3)], [x+(6)])``.
+
+    ``a`` is an extra acceleration (LU/TU^2) held over the substep (e.g. an estimated bias).
+    """
+    import casadi as ca
+
+    f = casadi_eom(mu)
+    x, h, a = ca.SX.sym("x", 6), ca.SX.sym("h"), ca.SX.sym("a", 3)
+    extra = ca.vertcat(0, 0, 0, a)
+
+    def rhs(v):
+        return f(v) + extra
+
+    k1 = rhs(x)
+    k2 = rhs(x + 0.5 * h * k1)
+    k3 = rhs(x + 0.5 * h * k2)
+    k4 = rhs(x + h * k3)
+    xf = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("rk4_step", [x, h, a], [xf], ["x", "h", "a"], ["xf"])
+
+
+def casadi_rk4(mu: float, dt: float | None, n_steps: int, accel: bool = False):
     """The fixed-step RK4 flow as a CasADi ``Function('cr3bp_rk4', [x(6), dv(3)], [x+(6)])``.
 
     The impulse ``dv`` (VU) is added to the velocity at the start of the interval, then ``n_steps``
     RK4 substeps cover ``dt`` TU -- the same discretisation as :func:`rk4_flow`. One substep is an SX
     function and the substeps are an MX ``fold`` over it, so the loop stays a loop (generated code
-    does not grow with ``n_steps``).
+    does not grow with ``n_steps``). With ``dt=None`` the interval is a further input,
+    ``[x, dv, dt]`` (e.g. a solver parameter); with ``accel`` a constant extra acceleration
+    ``a`` (LU/TU^2) over the whole interval is the last input.
     """
     import casadi as ca
 
-    h, n = _check_steps(dt, n_steps)
-    f = casadi_eom(mu)
-    x = ca.SX.sym("x", 6)
-    k1 = f(x)
-    k2 = f(x + 0.5 * h * k1)
-    k3 = f(x + 0.5 * h * k2)
-    k4 = f(x + h * k3)
-    step = ca.Function("rk4_step", [x], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    xs = ca.MX.sym("x0", 6)
-    dv = ca.MX.sym("dv", 3)
+    n = _check_steps(1.0 if dt is None else dt, n_steps)[1]
+    step = _casadi_rk4_substep(mu)
+    xs, dv = ca.MX.sym("x0", 6), ca.MX.sym("dv", 3)
+    tau = ca.MX.sym("dt") if dt is None else ca.MX(float(dt))
+    a = ca.MX.sym("a", 3) if accel else ca.MX.zeros(3)
     x0 = ca.vertcat(xs[:3], xs[3:] + dv)
-    xf = step.fold(n)(x0) if n > 1 else step(x0)
-    return ca.Function("cr3bp_rk4", [xs, dv], [xf], ["x", "dv"], ["xf"])
+    h = tau / n
+    xf = step.fold(n)(x0, ca.repmat(h, 1, n), ca.repmat(a, 1, n)) if n > 1 else step(x0, h, a)
+    inputs, names = [xs, dv], ["x", "dv"]
+    if dt is None:
+        inputs, names = inputs + [tau], names + ["dt"]
+    if accel:
+        inputs, names = inputs + [a], names + ["a"]
+    return ca.Function("cr3bp_rk4", inputs, [xf], names, ["xf"])
+
+
+def casadi_rk4_stm(mu: float, n_steps: int):
+    """The RK4 flow and its STM: ``Function('cr3bp_rk4_stm', [x, dv, dt, a], [x+, stm])``.
+
+    As :func:`casadi_rk4` with ``dt=None, accel=True``; ``stm`` (6 x 6) is the exact Jacobian of the
+    discrete map with respect to the state just after the impulse (so d x+ / d dv is its last three
+    columns), propagated substep by substep as the numeric :func:`rk4_flow_stm` does.
+    """
+    import casadi as ca
+
+    n = _check_steps(1.0, n_steps)[1]
+    step = _casadi_rk4_substep(mu)
+    x, h, a = ca.SX.sym("x", 6), ca.SX.sym("h"), ca.SX.sym("a", 3)
+    phi = ca.SX.sym("phi", 6, 6)
+    xf = step(x, h, a)
+    aug = ca.Function(
+        "rk4_stm_step", [ca.vertcat(x, ca.vec(phi)), h, a],
+        [ca.vertcat(xf, ca.vec(ca.mtimes(ca.jacobian(xf, x), phi)))],
+    )  # fmt: skip
+    xs, dv, tau, acc = ca.MX.sym("x0", 6), ca.MX.sym("dv", 3), ca.MX.sym("dt"), ca.MX.sym("a", 3)
+    z0 = ca.vertcat(xs[:3], xs[3:] + dv, ca.vec(ca.DM.eye(6)))
+    zf = (
+        aug.fold(n)(z0, ca.repmat(tau / n, 1, n), ca.repmat(acc, 1, n))
+        if n > 1
+        else aug(z0, tau, acc)
+    )
+    return ca.Function(
+        "cr3bp_rk4_stm", [xs, dv, tau, acc], [zf[:6], ca.reshape(zf[6:], 6, 6)],
+        ["x", "dv", "dt", "a"], ["xf", "stm"],
+    )  # fmt: skip

@@ -631,6 +631,17 @@ def _check_interval(lo, hi) -> tuple[float, float]:
     return lo, hi
 
 
+def _casadi_basis(terms, s, nu):
+    """The basis vector (n_terms, 1) as CasADi SX at piece coordinate ``s`` and angle ``nu``."""
+    import casadi as ca
+
+    cheb_index, trig_index, n_cheb, n_trig = _term_indices(terms)
+    cheb, trig, b = [0.0] * n_cheb, [0.0] * n_trig, [0.0] * terms.shape[0]
+    basis_tables(s, ca.cos(nu), ca.sin(nu), cheb, trig, n_cheb, n_trig)
+    basis_vector(cheb, trig, cheb_index, trig_index, 0, terms.shape[0], b)
+    return ca.vertcat(*[ca.SX(v) for v in b])
+
+
 @dataclass(frozen=True, eq=False)
 class SubmanifoldFit:
     """The least-squares fit of one sub-manifold, chi in [lo, hi].
@@ -1144,14 +1155,10 @@ class FamilyModel:
 
         chi = ca.SX.sym("chi")
         nu = ca.SX.sym("nu")
-        cos_nu, sin_nu = ca.cos(nu), ca.sin(nu)
 
         def piece(p: SubmanifoldFit):
-            cheb_index, trig_index, n_cheb, n_trig = _term_indices(p.terms)
-            cheb, trig, b = [0.0] * n_cheb, [0.0] * n_trig, [0.0] * p.n_terms
-            basis_tables((chi - p.centre) / p.halfwidth, cos_nu, sin_nu, cheb, trig, n_cheb, n_trig)
-            basis_vector(cheb, trig, cheb_index, trig_index, 0, p.n_terms, b)
-            return ca.mtimes(ca.DM(p.coefficients.T), ca.vertcat(*[ca.SX(v) for v in b]))
+            b = _casadi_basis(p.terms, (chi - p.centre) / p.halfwidth, nu)
+            return ca.mtimes(ca.DM(p.coefficients.T), b)
 
         if submanifold is not None:
             n = len(self.pieces)
@@ -1165,6 +1172,34 @@ class FamilyModel:
             for p in reversed(self.pieces[:-1]):
                 x = ca.if_else(chi < p.hi, piece(p), x)
         return ca.Function("family_P", [chi, nu], [x], ["chi", "nu"], ["X"])
+
+    def casadi_basis(self):
+        """The basis as CasADi SX, for solvers that take the piece's coefficients as parameters.
+
+        Returns ``(basis, coefficients)``: ``basis = Function('family_basis', [s, nu], [b, db_ds,
+        db_dnu])``, the basis vector (n_terms) and its derivatives at the piece coordinate
+        ``s = (chi - centre) / halfwidth`` (in [-1, 1] inside the piece), so that
+        ``P(chi, nu) = C @ b``; and ``coefficients(j) -> (C (6, n_terms), centre, halfwidth)`` of
+        piece j. A solver built on them is one solver for every piece: all pieces share one basis
+        (checked here).
+        """
+        import casadi as ca
+
+        terms = self.pieces[0].terms
+        if any(p.terms.shape != terms.shape or np.any(p.terms != terms) for p in self.pieces):
+            raise ValueError("the pieces of this model use different bases")
+        s, nu = ca.SX.sym("s"), ca.SX.sym("nu")
+        b = _casadi_basis(terms, s, nu)
+        basis = ca.Function(
+            "family_basis", [s, nu], [b, ca.jacobian(b, s), ca.jacobian(b, nu)],
+            ["s", "nu"], ["b", "db_ds", "db_dnu"],
+        )  # fmt: skip
+
+        def coefficients(j: int):
+            p = self.pieces[j]
+            return np.ascontiguousarray(p.coefficients.T), p.centre, p.halfwidth
+
+        return basis, coefficients
 
     def casadi_nu(self):
         """nu as a CasADi ``Function('family_nu', [x(6)], [nu])`` by this family's definition."""

@@ -96,6 +96,7 @@ def test_casadi_model_equals_numeric_kernels():
     rng = np.random.default_rng(0)
     f = dynamics.casadi_eom(MU)
     step = dynamics.casadi_rk4(MU, T_HALO / 20, 10)
+    free = dynamics.casadi_rk4(MU, None, 10)  # the interval as an input
     for _ in range(5):
         s = HALO + 1e-2 * rng.standard_normal(6)
         dv = 1e-4 * rng.standard_normal(3)
@@ -105,6 +106,25 @@ def test_casadi_model_equals_numeric_kernels():
         want = dynamics.rk4_flow(kicked, T_HALO / 20, 10, MU)
         got = np.array(step(s, dv)).ravel()
         assert np.abs(got - want).max() <= 1e-13 * np.abs(want).max()
+        got = np.array(free(s, dv, T_HALO / 20)).ravel()
+        assert np.abs(got - want).max() <= 1e-13 * np.abs(want).max()
+
+
+def test_casadi_stm_and_held_acceleration_equal_numeric_kernels():
+    f = dynamics.casadi_rk4_stm(MU, 10)
+    pushed = dynamics.casadi_rk4(MU, None, 10, accel=True)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        s = HALO + 1e-2 * rng.standard_normal(6)
+        dv, acc = 1e-4 * rng.standard_normal(3), 1e-3 * rng.standard_normal(3)
+        kicked = s.copy()
+        kicked[3:] += dv
+        want_x, want_phi = dynamics.rk4_flow_stm(kicked, T_HALO / 20, 10, MU, np.tile(acc, (10, 1)))
+        x, phi = (np.array(v) for v in f(s, dv, T_HALO / 20, acc))
+        assert np.abs(x.ravel() - want_x).max() <= 1e-13 * np.abs(want_x).max()
+        assert np.abs(phi - want_phi).max() <= 1e-12 * np.abs(want_phi).max()
+        x2 = np.array(pushed(s, dv, T_HALO / 20, acc)).ravel()
+        assert np.abs(x2 - want_x).max() <= 1e-13 * np.abs(want_x).max()
 
 
 @pytest.mark.parametrize("name", ["L1 northern halo", "L2 southern 9:2 NRHO", "L2 southern halo"])

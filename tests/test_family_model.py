@@ -309,6 +309,20 @@ def test_casadi_equals_evaluate(tensor_model, step_model):
     assert np.abs(np.asarray(g0(0.12, 0.3)).ravel() - step_model.evaluate(0.12, 0.3)).max() > 5e-5
 
 
+def test_casadi_basis_and_coefficients_reproduce_evaluate_and_derivatives(tensor_model, step_model):
+    rng = np.random.default_rng(5)
+    for m in (tensor_model, step_model):
+        basis, coefficients = m.casadi_basis()
+        for j, (lo, hi) in enumerate(m.submanifolds):
+            c, centre, half = coefficients(j)
+            for chi, nu in zip(rng.uniform(lo, hi, 5), rng.uniform(-4, 4, 5), strict=True):
+                b, bs, bn = (np.asarray(v).ravel() for v in basis((chi - centre) / half, nu))
+                x, xc, xn = m.evaluate(chi, nu, derivatives=True)
+                assert np.abs(c @ b - x).max() <= 1e-12 * np.abs(x).max()
+                assert np.abs(c @ bs / half - xc).max() <= 1e-9 * np.abs(xc).max()
+                assert np.abs(c @ bn - xn).max() <= 1e-10 * np.abs(xn).max()
+
+
 def test_period_interpolates_members(tensor_model):
     m = tensor_model
     mem = m.members

@@ -837,10 +837,14 @@ def read_manifest(data_dir=None) -> dict:
     return manifest
 
 
+def cache_root() -> Path:
+    """The project's disk cache: ``$LUNAR_GYM_CACHE``, default ``~/.cache/lunar_gym``."""
+    return Path(os.environ.get("LUNAR_GYM_CACHE", Path.home() / ".cache" / "lunar_gym"))
+
+
 def cache_dir(mu: float) -> Path:
     """Where catalogues for a mu other than the shipped one are built and kept."""
-    root = Path(os.environ.get("LUNAR_GYM_CACHE", Path.home() / ".cache" / "lunar_gym"))
-    return root / f"mu_{mu!r}"
+    return cache_root() / f"mu_{mu!r}"
 
 
 def load_family(

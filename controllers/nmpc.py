@@ -1,0 +1,571 @@
+"""The family-tracking NMPC of Atallah & Servadio (AAS 25-623) and its baselines, as policies.
+
+The problem (the paper's equations for J and its constraints)
+-------------------------------------------------------------
+At every control step k, from the current estimate X_k, with decision variables the impulses
+dV_{k+1..k+Nc}, the family coordinate chi and the angles nu_{k+1..k+Np+1}::
+
+    J_k = sum_{i=1}^{Nc}   ||f(X_{k+i-1}, dV_{k+i}) - P(chi, nu_{k+i})||_Q^2 + ||dV_{k+i}||_R^2
+        + sum_{j=Nc+1}^{Np} ||f(X_{k+j-1}, dV_{k+Nc}) - P(chi, nu_{k+j})||_Q^2
+        + ||f(X_{k+Np}, dV_{k+Nc}) - P(chi, nu_{k+Np+1})||_Qt^2
+
+subject to chi inside the current sub-manifold and |dV| <= dV_max per axis. The paper's sum over
+j sits inside the braces of the sum over i; read literally it would count the prediction steps Nc
+times, which is evidently not meant: each step is counted once here. Its terminal term writes
+f(X_{k+Np+1}, .); the state it compares with P(chi, nu_{k+Np+1}) is the one propagated over step
+Np+1, f(X_{k+Np}, .), which is what is implemented.
+
+- f is the fixed-step RK4 flow of the CR3BP with N_T = ``substeps`` substeps per control interval
+  Ts, the impulse added to the velocity at the start of the interval (the paper's two sampling
+  times), from the same CasADi source as the numeric kernels (:mod:`lunar_gym.dynamics`).
+- Past Nc, ``past_nc="hold"`` (default, the paper's formula) keeps applying dV_{k+Nc} in the
+  prediction (its R cost is counted once, as written); ``"coast"`` applies no impulse past Nc.
+- nu is periodic in the family model (a Fourier basis), so -pi <= nu < pi is handled without a
+  discontinuity by bounding each nu_{k+i} to [g_i - pi, g_i + pi] about its initial guess g_i (the
+  shifted previous solution, or the projection of the uncontrolled prediction on a cold start).
+- chi is bounded to the sub-manifold that contains the nearest family point of the current estimate
+  (the observation's chi): one piece of the MPR, whose coefficients enter the solver as parameters,
+  so one compiled solver serves every piece.
+
+Strategies: ``fixed_chi`` (the paper's method: one chi over the horizon), ``variable_chi`` (one chi
+per prediction step), ``fixed_orbit`` (chi pinned to the starting member, nu free) and
+``reference_trajectory`` (chi pinned and nu pinned to the time-advanced phase of the starting
+member: conventional tracking of one reference orbit). The starting member is the nearest family
+point of the first estimate the policy acts on (after the navigation gate); its phase advances with the model's own time law
+dnu/dt = <dP_r/dnu, P_v> / |dP_r/dnu|^2 integrated over nu (so it is periodic by construction).
+
+Solvers
+-------
+``"gauss_newton"`` (default): the cost is a sum of squares ||r(w)||^2, so each iteration solves the
+Gauss-Newton QP min ||r + J d||^2 over the box (CasADi's ``qrqp``), with J assembled from the RK4
+STM chain and the model's derivatives, then backtracks along d (Armijo). One iteration, QP
+included, is one CasADi function generated as C, compiled once and cached on disk keyed by the hash
+of its source (:mod:`controllers._codegen`); Python only loops. Converged when the step is below
+``tol`` in the scaled variables. ``"ipopt"``: the same NLP (the same residual function) solved by
+IPOPT with an exact Hessian, warm-started, for comparison.
+
+Scaling: impulses in units of ``dv_max_mps`` (bounds +-1), chi in the piece coordinate (bounds
++-1), nu in radians; the residual is in km (the cost is J / (1 km)^2 -- the same minimiser).
+
+A failed or non-converged solve never raises: the policy applies the shifted previous plan (its
+impulse for this step), else no impulse, and says so in :attr:`FamilyNMPC.last_info`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers._codegen import compile_functions
+from lunar_gym import dynamics
+
+__all__ = ["FamilyNMPC", "STRATEGIES", "SOLVERS", "DEFAULT_HORIZONS"]
+
+STRATEGIES = ("fixed_chi", "variable_chi", "fixed_orbit", "reference_trajectory")
+SOLVERS = ("gauss_newton", "ipopt")
+PAST_NC = ("hold", "coast")
+
+# (Np, Nc) per family kind. The paper's sweep: for Lyapunov orbits the effort is least at Nc = 2;
+# for halo orbits larger horizons help; for NRHOs Np = 6, Nc = 2 was the worst case. See the README
+# for the sweep these defaults come from.
+DEFAULT_HORIZONS = {"lyapunov": (6, 2), "halo": (6, 2), "nrho": (8, 3)}
+
+_ARMIJO = 1e-4
+_BACKTRACKS = 12
+_STALL = 1e-12  # relative first-order decrease below which iterating gains nothing
+
+
+def _weight_factor(value, n: int, name: str, definite: bool) -> np.ndarray:
+    """The factor L with L^T L = W for a weight given as a scalar, a diagonal (n,) or (n, n)."""
+    w = np.asarray(value, dtype=np.float64)
+    if w.ndim == 0:
+        w = np.full(n, float(w))
+    if w.shape == (n,):
+        w = np.diag(w)
+    if w.shape != (n, n) or not np.all(np.isfinite(w)):
+        raise ValueError(f"{name} must be a scalar, ({n},) or ({n}, {n}) finite, got {value!r}")
+    if not np.allclose(w, w.T, rtol=1e-12, atol=0.0):
+        raise ValueError(f"{name} must be symmetric, got {value!r}")
+    lam, vec = np.linalg.eigh(w)
+    tol = 1e-12 * max(1.0, float(np.abs(lam).max()))
+    if lam.min() < -tol or (definite and lam.min() <= tol):
+        kind = "positive definite" if definite else "positive semi-definite"
+        raise ValueError(f"{name} must be {kind}; its eigenvalues are {lam.tolist()}")
+    return np.sqrt(np.clip(lam, 0.0, None))[:, None] * vec.T
+
+
+@dataclass
+class _Row:
+    """What the controller remembers of one episode (one env row)."""
+
+    k: int = 0  # steps since the episode's start
+    k_ref: int = -1  # the step the reference member was taken at
+    w: np.ndarray | None = None  # last solution (scaled variables)
+    piece: int = -1
+    chi_ref: float = math.nan
+    nu_table: tuple | None = None  # (t, unwrapped nu) of the reference orbit over one period
+    info: dict = field(default_factory=dict)
+
+
+class FamilyNMPC:
+    """The paper's NMPC as a policy of a family-keeping env (see the module docstring).
+
+    Parameters
+    ----------
+    env : FamilyKeepingEnv or FamilyKeepingVectorEnv (wrapped or not)
+        The env whose observations the policy reads: its family model, system, impulses per
+        revolution, dV limit and observation decoders (the estimated state and Ts). The policy never
+        reads the truth.
+    strategy : str
+        One of :data:`STRATEGIES`.
+    np_, nc : int, optional
+        Prediction and control horizons, 1 <= nc <= np_ (defaults: :data:`DEFAULT_HORIZONS` by
+        family kind).
+    substeps : int
+        N_T, RK4 substeps per control interval in the prediction (10).
+    q, qt : scalar, (6,) or (6, 6)
+        Weights of the state error (nondimensional), positive semi-definite (the paper's
+        diag(1, 1, 1, 0, 0, 0) for both).
+    r : scalar, (3,) or (3, 3)
+        Weight of the impulses (nondimensional), positive definite (1e-2).
+    dv_max_mps : float
+        Impulse bound per axis, m/s (default and maximum: the env's ``dv_max_mps``).
+    past_nc : {"hold", "coast"}
+        The impulse past the control horizon (see the module docstring).
+    solver : {"gauss_newton", "ipopt"}
+    max_iter : int
+        Iterations per solve (30); more means not converged (the fallback applies).
+    tol : float
+        Convergence: the largest step component in the scaled variables (1e-6).
+    nav_gate_mps : float or None
+        No impulse while the filter's velocity sigma (observation entry 16) exceeds this, m/s
+        (0.2): with the paper's P0 = 1e-6 I6 the first estimate's velocity is uncertain to about
+        1 m/s, and a plan built on it throws the spacecraft out of the tube; one measurement
+        later it is 0.03-0.06 m/s. None burns from the first step.
+    """
+
+    def __init__(
+        self,
+        env,
+        strategy: str = "fixed_chi",
+        np_: int | None = None,
+        nc: int | None = None,
+        substeps: int = 10,
+        q=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0),
+        qt=None,
+        r=1e-2,
+        dv_max_mps: float | None = None,
+        past_nc: str = "hold",
+        solver: str = "gauss_newton",
+        max_iter: int = 30,
+        tol: float = 1e-6,
+        nav_gate_mps: float | None = 0.2,
+    ):
+        base = getattr(env, "unwrapped", env)
+        for attr in ("model", "system", "config", "decode_observation", "decode_control_interval"):
+            if not hasattr(base, attr):
+                raise TypeError(f"env must be a lunar_gym family-keeping env; it has no {attr!r}")
+        if strategy not in STRATEGIES:
+            raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if past_nc not in PAST_NC:
+            raise ValueError(f"past_nc must be one of {PAST_NC}, got {past_nc!r}")
+        self.model, self.system, cfg = base.model, base.system, base.config
+        self._decode_state = base.decode_observation
+        self._decode_interval = base.decode_control_interval
+        d_np, d_nc = DEFAULT_HORIZONS[self.model.kind]
+        self.np_ = _int(d_np if np_ is None else np_, "np_", 1)
+        self.nc = _int(d_nc if nc is None else nc, "nc", 1)
+        if self.nc > self.np_:
+            raise ValueError(f"nc must satisfy 1 <= nc <= np_ = {self.np_}, got {self.nc}")
+        self.substeps = _int(substeps, "substeps", 1)
+        self.max_iter = _int(max_iter, "max_iter", 1)
+        self.tol = float(tol)
+        if not (math.isfinite(self.tol) and self.tol > 0):
+            raise ValueError(f"tol must be finite and > 0, got {tol!r}")
+        self.strategy, self.solver, self.past_nc = strategy, solver, past_nc
+        self._lq = _weight_factor(q, 6, "q", definite=False)
+        self._lqt = _weight_factor(q if qt is None else qt, 6, "qt", definite=False)
+        self._lr = _weight_factor(r, 3, "r", definite=True)
+        env_dv = float(cfg.dv_max_mps)
+        dv = env_dv if dv_max_mps is None else float(dv_max_mps)
+        if not (math.isfinite(dv) and 0 < dv <= env_dv):
+            raise ValueError(
+                f"dv_max_mps must be in (0, {env_dv}] (the env's dv_max_mps), got {dv_max_mps!r}"
+            )
+        self.dv_max_mps = dv
+        self._env_dv_mps = env_dv
+        if nav_gate_mps is not None and not (math.isfinite(nav_gate_mps) and nav_gate_mps > 0):
+            raise ValueError(f"nav_gate_mps must be None or finite and > 0, got {nav_gate_mps!r}")
+        self.nav_gate_mps = nav_gate_mps
+        self._action_scale = dv / env_dv
+        self._dv_unit = self.system.from_mps(dv)
+        self._bounds = self.model.submanifolds
+        self._chi_lo, self._chi_hi = self.model.chi_range
+        self._n_chi = self.np_ + 1 if strategy == "variable_chi" else 1
+        self._n_u = 3 * self.nc
+        self._n = self._n_u + self._n_chi + self.np_ + 1
+        self._rows: list[_Row] = []
+        self.last_info: list[dict] = []
+        self._build()
+
+    # ------------------------------------------------------------------ transcription
+    def _build(self) -> None:
+        import casadi as ca
+
+        m, n_p, nc = self.model, self.np_, self.nc
+        basis, self._coefficients = m.casadi_basis()
+        n_terms = basis.size1_out(0)
+        step = dynamics.casadi_rk4(self.system.mu, None, self.substeps, accel=True)
+        step_stm = dynamics.casadi_rk4_stm(self.system.mu, self.substeps)
+        n, n_u, n_chi = self._n, self._n_u, self._n_chi
+        w = ca.MX.sym("w", n)
+        # parameters: x0 (6), Ts, impulse unit, bias acceleration (3), coefficients (6 x n_terms)
+        self._n_par = 11 + 6 * n_terms
+        p = ca.MX.sym("p", self._n_par)
+        x0, ts, unit, acc = p[:6], p[6], p[7], p[8:11]
+        coef = ca.reshape(p[11:], 6, n_terms)
+        u = ca.reshape(w[:n_u], 3, nc)
+        s = w[n_u : n_u + n_chi]
+        nus = w[n_u + n_chi :]
+        scale = 1.0 / self.system.from_km(1.0)  # residuals in km
+        lq, lqt, lr = (ca.DM(v) * scale for v in (self._lq, self._lqt, self._lr))
+        zero = ca.MX.zeros(3)
+
+        def impulse(i):  # dV of prediction step i (0-based) and which u column it is
+            if i < nc:
+                return u[:, i] * unit, i
+            if self.past_nc == "hold":
+                return u[:, nc - 1] * unit, nc - 1
+            return zero, None
+
+        # residual without derivatives (the cost and the line search)
+        x, res = x0, []
+        for i in range(n_p + 1):
+            dv, _ = impulse(i)
+            x = step(x, dv, ts, acc)
+            b = basis(s[min(i, n_chi - 1)], nus[i])[0]
+            res.append(ca.mtimes(lqt if i == n_p else lq, x - ca.mtimes(coef, b)))
+        res += [ca.mtimes(lr, u[:, i] * unit) for i in range(nc)]
+        r = ca.vertcat(*res)
+        self._residual_mx = (w, p, r)
+        cost = ca.Function("nmpc_cost", [w, p], [ca.sumsqr(r)], ["w", "p"], ["f"])
+
+        # residual Jacobian from the STM chain and the model's derivatives
+        x, g_u = x0, ca.MX.zeros(6, n_u)
+        blocks, rows_r = [], []
+        for i in range(n_p + 1):
+            dv, col = impulse(i)
+            x, phi = step_stm(x, dv, ts, acc)
+            e_u = ca.MX.zeros(6, n_u)
+            if col is not None:
+                e_u[3:, 3 * col : 3 * col + 3] = ca.MX.eye(3) * unit
+            g_u = ca.mtimes(phi, g_u + e_u)
+            j_chi = min(i, n_chi - 1)
+            b, b_s, b_nu = basis(s[j_chi], nus[i])
+            l = lqt if i == n_p else lq
+            rows_r.append(ca.mtimes(l, x - ca.mtimes(coef, b)))
+            d_s = ca.MX.zeros(6, n_chi)
+            d_s[:, j_chi] = -ca.mtimes(coef, b_s)
+            d_nu = ca.MX.zeros(6, n_p + 1)
+            d_nu[:, i] = -ca.mtimes(coef, b_nu)
+            blocks.append(ca.mtimes(l, ca.horzcat(g_u, d_s, d_nu)))
+        for i in range(nc):
+            rows_r.append(ca.mtimes(lr, u[:, i] * unit))
+            blk = ca.MX.zeros(3, n)
+            blk[:, 3 * i : 3 * i + 3] = lr * unit
+            blocks.append(blk)
+        r_j = ca.vertcat(*rows_r)
+        jac = ca.vertcat(*blocks)
+        self._jacobian_check = ca.Function("nmpc_jacobian", [w, p], [jac, r_j])
+        h = ca.mtimes(jac.T, jac)
+        h = h + (1e-12 * ca.trace(h) / n + 1e-14) * ca.MX.eye(n)
+        g = ca.mtimes(jac.T, r_j)
+        # the QP's own tolerances are absolute: give it gradients of order one (same minimiser)
+        qs = 1.0 / (ca.norm_inf(g) + 1e-300)
+        lb, ub = ca.MX.sym("lb", n), ca.MX.sym("ub", n)
+        qp = ca.conic(
+            "nmpc_qp", "qrqp", {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)},
+            {"print_iter": False, "print_header": False, "print_info": False,
+             "error_on_fail": False},
+        )  # fmt: skip
+        d = qp(h=h * qs, g=g * qs, lbx=lb - w, ubx=ub - w)["x"]
+        f0 = ca.sumsqr(r_j)
+        f1 = cost(w + d, p)
+        gn = ca.Function(
+            "nmpc_gn_step", [w, p, lb, ub], [d, f0, 2 * ca.dot(g, d), f1],
+            ["w", "p", "lb", "ub"], ["d", "f0", "slope", "f1"],
+        )  # fmt: skip
+        tag = (
+            f"nmpc_{self.model.kind}_{'var' if n_chi > 1 else 'one'}_np{n_p}_nc{nc}_"
+            f"nt{self.substeps}_{self.past_nc}"
+        )
+        self._c = None
+        if self.solver == "gauss_newton":
+            self._c = compile_functions([gn, cost], tag)
+            self._gn, self._cost = self._c["nmpc_gn_step"], self._c["nmpc_cost"]
+        else:
+            nlp = {"x": w, "p": p, "f": ca.sumsqr(r)}
+            opts = {
+                "expand": True, "print_time": False,
+                "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 200 * self.max_iter,
+                          "tol": 1e-10, "acceptable_tol": 1e-8},
+            }  # fmt: skip
+            self._ipopt = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        self._p = np.zeros(self._n_par)
+        self._piece_params = [None] * len(self.model.pieces)
+        # numeric copies for the cold start
+        self._lb = np.empty(n)
+        self._ub = np.empty(n)
+
+    # ------------------------------------------------------------------ policy protocol
+    def reset(self) -> None:
+        """Forget every episode (the next observation starts one)."""
+        self._rows = []
+        self.last_info = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        obs2 = obs[None] if single else obs
+        if obs2.ndim != 2 or obs2.shape[1] != 19 or not np.all(np.isfinite(obs2)):
+            raise ValueError(
+                f"observation must be one finite observation (19,) or a batch (n, 19), got "
+                f"shape {obs.shape}"
+            )
+        n = obs2.shape[0]
+        if len(self._rows) != n:
+            self._rows = [_Row() for _ in range(n)]
+        if episode_start is not None:
+            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
+            for i in np.flatnonzero(starts):
+                self._rows[i] = _Row()
+        actions = np.zeros((n, 3), dtype=np.float32)
+        infos = []
+        for i in range(n):
+            t0 = time.perf_counter()
+            dv, info = self._act(self._rows[i], obs2[i])
+            info["solve_ms"] = (time.perf_counter() - t0) * 1e3
+            actions[i] = dv / self._dv_unit * self._action_scale
+            infos.append(info)
+        self.last_info = infos
+        return (actions[0] if single else actions), state
+
+    # ------------------------------------------------------------------ one step
+    def _chi_nu(self, o):
+        lo, hi = self._chi_lo, self._chi_hi
+        chi = lo + 0.5 * (float(o[12]) + 1.0) * (hi - lo)
+        return min(max(chi, lo), hi), math.atan2(float(o[14]), float(o[13]))
+
+    def _piece_of(self, chi: float) -> int:
+        for j, (_, hi) in enumerate(self._bounds):
+            if chi < hi:
+                return j
+        return len(self._bounds) - 1
+
+    def _set_piece(self, j: int) -> tuple[float, float]:
+        if self._piece_params[j] is None:
+            c, centre, half = self._coefficients(j)
+            self._piece_params[j] = (np.asarray(c, dtype=np.float64).ravel(order="F"), centre, half)
+        c, centre, half = self._piece_params[j]
+        self._p[11:] = c
+        return centre, half
+
+    def _act(self, row: _Row, o: np.ndarray):
+        x = self._decode_state(o)
+        ts = float(self._decode_interval(o))
+        chi_obs, nu_obs = self._chi_nu(o)
+        if self.nav_gate_mps is not None and o[16] * self._env_dv_mps > self.nav_gate_mps:
+            row.k += 1
+            return np.zeros(3), {"status": "nav_gate", "iterations": 0, "cost": math.nan}
+        if row.k_ref < 0:  # the reference: the nearest member once the navigation is trusted
+            row.k_ref, row.chi_ref = row.k, chi_obs
+            if self.strategy == "reference_trajectory":
+                row.nu_table = self._phase_table(chi_obs, nu_obs)
+        pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
+        chi_target = row.chi_ref if pinned else chi_obs
+        j = self._piece_of(chi_target)
+        centre, half = self._set_piece(j)
+        p = self._p
+        p[:6], p[6], p[7], p[8:11] = x, ts, self._dv_unit, 0.0
+        guess = self._guess(row, x, ts, chi_obs, nu_obs, j, centre, half)
+        n_u, n_chi = self._n_u, self._n_chi
+        lb, ub = self._lb, self._ub
+        lb[:n_u], ub[:n_u] = -1.0, 1.0
+        nu_guess = guess[n_u + n_chi :]
+        if pinned:
+            s_ref = (row.chi_ref - centre) / half
+            lb[n_u : n_u + n_chi] = ub[n_u : n_u + n_chi] = s_ref
+            guess[n_u : n_u + n_chi] = s_ref
+        else:
+            lb[n_u : n_u + n_chi], ub[n_u : n_u + n_chi] = -1.0, 1.0
+            guess[n_u : n_u + n_chi] = np.clip(guess[n_u : n_u + n_chi], -1.0, 1.0)
+        if self.strategy == "reference_trajectory":
+            nu_ref = self._reference_nu(row, ts)
+            lb[n_u + n_chi :] = ub[n_u + n_chi :] = nu_ref
+            guess[n_u + n_chi :] = nu_ref
+        else:
+            lb[n_u + n_chi :] = nu_guess - math.pi
+            ub[n_u + n_chi :] = nu_guess + math.pi
+        sol, status, iters, cost = self._solve(guess)
+        info = {"status": status, "iterations": iters, "cost": cost, "submanifold": j}
+        if status == "converged":
+            w = sol
+        elif row.w is not None:  # the shifted previous plan
+            w = self._shift(row.w)
+            info["fallback"] = "shifted_plan"
+        else:
+            w = None
+            info["fallback"] = "no_impulse"
+        if w is None:
+            dv = np.zeros(3)
+            row.w = None
+        else:
+            dv = w[:3] * self._dv_unit
+            row.w = w
+            s = w[n_u : n_u + n_chi]
+            info["chi"] = float(centre + half * s[0])
+            info["nu"] = w[n_u + n_chi :].copy()
+        row.piece = j
+        row.k += 1
+        return dv, info
+
+    def _shift(self, w: np.ndarray) -> np.ndarray:
+        """The previous plan moved on one step: impulses, chi and nu shifted; the last impulse
+        held (or zero when coasting past Nc), the last chi repeated, nu extrapolated."""
+        n_u, n_chi = self._n_u, self._n_chi
+        out = w.copy()
+        out[: n_u - 3] = w[3:n_u]
+        if self.past_nc == "coast":
+            out[n_u - 3 : n_u] = 0.0
+        if n_chi > 1:
+            out[n_u : n_u + n_chi - 1] = w[n_u + 1 : n_u + n_chi]
+        nus = w[n_u + n_chi :]
+        out[n_u + n_chi : -1] = nus[1:]
+        out[-1] = nus[-1] + (nus[-1] - nus[-2] if nus.size > 1 else 0.0)
+        return out
+
+    def _guess(self, row, x, ts, chi_obs, nu_obs, j, centre, half) -> np.ndarray:
+        """The initial guess: the shifted previous plan (its chi re-expressed in the piece's
+        coordinate when the piece changed), or on a cold start no impulse and (chi, nu) of the
+        uncontrolled prediction, each state projected warm from the previous one's point."""
+        n_u, n_chi = self._n_u, self._n_chi
+        if row.w is not None:
+            g = self._shift(row.w)
+            if row.piece != j:
+                c_old, h_old = self._piece_params[row.piece][1:]
+                chi = c_old + h_old * g[n_u : n_u + n_chi]
+                g[n_u : n_u + n_chi] = np.clip((chi - centre) / half, -1.0, 1.0)
+            # the new last step: where the shifted plan's prediction meets the family (nu changes
+            # fast near the primaries, so extrapolating it can miss by thousands of km)
+            u = g[:n_u].reshape(self.nc, 3) * self._dv_unit
+            xi = x
+            for i in range(self.np_ + 1):
+                xi = xi.copy()
+                if i < self.nc:
+                    xi[3:] += u[i]
+                elif self.past_nc == "hold":
+                    xi[3:] += u[-1]
+                xi = dynamics.rk4_flow(xi, ts, self.substeps, self.system.mu)
+            chi_last = centre + half * g[n_u + n_chi - 1]
+            proj = self.model.project(xi, chi_last, g[-2])
+            g[-1] = g[-2] + _wrap(float(proj.nu) - g[-2])
+        else:
+            g = np.zeros(self._n)
+            chis, nus = np.empty(self.np_ + 1), np.empty(self.np_ + 1)
+            xi, c, v = x, chi_obs, nu_obs
+            for i in range(self.np_ + 1):
+                xi = dynamics.rk4_flow(xi, ts, self.substeps, self.system.mu)
+                proj = self.model.project(xi, c, v)
+                c, v = float(proj.chi), float(proj.nu)
+                chis[i], nus[i] = c, v
+            s = np.clip((chis - centre) / half, -1.0, 1.0)
+            g[n_u : n_u + n_chi] = s if n_chi > 1 else np.mean(s)
+            g[n_u + n_chi :] = np.unwrap(np.concatenate([[nu_obs], nus]))[1:]
+        nus = g[n_u + n_chi :]
+        nus -= 2 * math.pi * round(nus[0] / (2 * math.pi))
+        return g
+
+    def _solve(self, w0: np.ndarray):
+        if self.solver == "ipopt":
+            return self._solve_ipopt(w0)
+        gn, cost = self._gn, self._cost
+        gn.inputs[1][:] = self._p
+        gn.inputs[2][:] = self._lb
+        gn.inputs[3][:] = self._ub
+        cost.inputs[1][:] = self._p
+        w = np.clip(w0, self._lb, self._ub)
+        f = math.nan
+        for it in range(1, self.max_iter + 1):
+            gn.inputs[0][:] = w
+            gn()
+            d = gn.outputs[0]
+            f0, slope, f_new = gn.outputs[1][0], gn.outputs[2][0], gn.outputs[3][0]
+            if not (np.all(np.isfinite(d)) and math.isfinite(f0) and math.isfinite(f_new)):
+                return w, "non_finite", it, f0
+            f = f0
+            # converged: the step is negligible, or so is the decrease it could still bring
+            if float(np.max(np.abs(d))) <= self.tol or -slope <= _STALL * f0:
+                if f_new <= f0:
+                    w, f = w + d, f_new
+                return w, "converged", it, f
+            alpha = 1.0
+            while f_new > f0 + _ARMIJO * alpha * slope and alpha > 2.0**-_BACKTRACKS:
+                alpha *= 0.5
+                cost.inputs[0][:] = w + alpha * d
+                cost()
+                f_new = cost.outputs[0][0]
+            if f_new > f0 + _ARMIJO * alpha * slope:
+                return w, "line_search", it, f
+            w, f = w + alpha * d, f_new
+        return w, "max_iter", self.max_iter, f
+
+    def _solve_ipopt(self, w0):
+        sol = self._ipopt(x0=w0, p=self._p, lbx=self._lb, ubx=self._ub)
+        st = self._ipopt.stats()
+        w = np.asarray(sol["x"]).ravel()
+        ok = st.get("success", False) and np.all(np.isfinite(w))
+        return (
+            w,
+            "converged" if ok else str(st.get("return_status")),
+            st.get("iter_count", 0),
+            float(sol["f"]),
+        )
+
+    # ------------------------------------------------------------------ the reference's phase
+    def _phase_table(self, chi: float, nu0: float):
+        """(t, nu, direction): time along the member at chi against nu over one revolution from nu0
+        (nu increases or decreases along the motion, depending on the family and branch)."""
+
+        def rate(nu):
+            x, _, x_nu = self.model.evaluate(np.full(np.size(nu), chi), nu, derivatives=True)
+            dot = np.einsum("ij,ij->i", x_nu[:, :3], x[:, 3:])
+            return dot / np.einsum("ij,ij->i", x_nu[:, :3], x_nu[:, :3])
+
+        direction = 1.0 if rate(np.array([nu0]))[0] > 0 else -1.0
+        nu = nu0 + direction * np.linspace(0.0, 2 * math.pi, 4097)
+        inv = 1.0 / np.abs(rate(nu))
+        t = np.concatenate([[0.0], np.cumsum(0.5 * (inv[1:] + inv[:-1]) * (2 * math.pi / 4096))])
+        return t, nu, direction
+
+    def _reference_nu(self, row: _Row, ts: float) -> np.ndarray:
+        """nu of the reference orbit at the prediction steps (times since the episode's start)."""
+        t_tab, nu_tab, direction = row.nu_table
+        times = (row.k - row.k_ref + 1 + np.arange(self.np_ + 1)) * ts
+        revs, rem = np.divmod(times, t_tab[-1])
+        return np.interp(rem, t_tab, nu_tab) + direction * 2 * math.pi * revs
+
+
+def _wrap(a: float) -> float:
+    """An angle difference in [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _int(value, name: str, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
+    return int(value)

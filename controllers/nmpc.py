@@ -31,14 +31,15 @@ Strategies: ``fixed_chi`` (the paper's method: one chi over the horizon), ``vari
 per prediction step), ``fixed_orbit`` (chi pinned to the starting member, nu free) and
 ``reference_trajectory`` (chi pinned and nu pinned to the time-advanced phase of the starting
 member: conventional tracking of one reference orbit). The starting member is the nearest family
-point of the first estimate the policy acts on (after the navigation gate); its phase advances with the model's own time law
+point of the first estimate of the episode (see ``velocity_gate_mps``); its phase advances with the model's own time law
 dnu/dt = <dP_r/dnu, P_v> / |dP_r/dnu|^2 integrated over nu (so it is periodic by construction).
 
 Solvers
 -------
 ``"gauss_newton"`` (default): the cost is a sum of squares ||r(w)||^2, so each iteration solves the
 Gauss-Newton QP min ||r + J d||^2 over the box (CasADi's ``qrqp``), with J assembled from the RK4
-STM chain and the model's derivatives, then backtracks along d (Armijo). One iteration, QP
+STM chain and the model's derivatives, then backtracks along d (Armijo); a step that does not
+descend is retried with Levenberg-Marquardt damping (10x per failure). One iteration, QP
 included, is one CasADi function generated as C, compiled once and cached on disk keyed by the hash
 of its source (:mod:`controllers._codegen`); Python only loops. Converged when the step is below
 ``tol`` in the scaled variables. ``"ipopt"``: the same NLP (the same residual function) solved by
@@ -62,7 +63,7 @@ import numpy as np
 from controllers._codegen import compile_functions
 from lunar_gym import dynamics
 
-__all__ = ["FamilyNMPC", "STRATEGIES", "SOLVERS", "DEFAULT_HORIZONS"]
+__all__ = ["FamilyNMPC", "STRATEGIES", "SOLVERS", "DEFAULT_HORIZONS", "DEFAULT_SUBSTEPS"]
 
 STRATEGIES = ("fixed_chi", "variable_chi", "fixed_orbit", "reference_trajectory")
 SOLVERS = ("gauss_newton", "ipopt")
@@ -72,10 +73,17 @@ PAST_NC = ("hold", "coast")
 # for halo orbits larger horizons help; for NRHOs Np = 6, Nc = 2 was the worst case. See the README
 # for the sweep these defaults come from.
 DEFAULT_HORIZONS = {"lyapunov": (6, 2), "halo": (6, 2), "nrho": (8, 3)}
+# N_T per family kind: 10 substeps predict one interval of a halo or Lyapunov orbit to metres, but
+# near an NRHO's perilune (a few thousand km from the Moon's centre) 10 substeps are off by
+# thousands of km over an interval and the plan is meaningless; 50 (the env's truth) are needed.
+DEFAULT_SUBSTEPS = {"lyapunov": 10, "halo": 10, "nrho": 50}
 
 _ARMIJO = 1e-4
 _BACKTRACKS = 12
-_STALL = 1e-12  # relative first-order decrease below which iterating gains nothing
+# first-order decrease (cost units: km^2) below which iterating gains nothing: 1e-6 km^2 is the
+# R-cost of a 0.03 mm/s change of impulse under the paper's weights
+_STALL = 1e-6
+_DAMPING_MIN, _DAMPING_MAX = 1e-4, 1e4  # Levenberg-Marquardt damping after a failed line search
 
 
 def _weight_factor(value, n: int, name: str, definite: bool) -> np.ndarray:
@@ -124,8 +132,9 @@ class FamilyNMPC:
     np_, nc : int, optional
         Prediction and control horizons, 1 <= nc <= np_ (defaults: :data:`DEFAULT_HORIZONS` by
         family kind).
-    substeps : int
-        N_T, RK4 substeps per control interval in the prediction (10).
+    substeps : int, optional
+        N_T, RK4 substeps per control interval in the prediction (default
+        :data:`DEFAULT_SUBSTEPS` by family kind: 10, 50 for NRHOs).
     q, qt : scalar, (6,) or (6, 6)
         Weights of the state error (nondimensional), positive semi-definite (the paper's
         diag(1, 1, 1, 0, 0, 0) for both).
@@ -140,11 +149,16 @@ class FamilyNMPC:
         Iterations per solve (30); more means not converged (the fallback applies).
     tol : float
         Convergence: the largest step component in the scaled variables (1e-6).
-    nav_gate_mps : float or None
-        No impulse while the filter's velocity sigma (observation entry 16) exceeds this, m/s
-        (0.2): with the paper's P0 = 1e-6 I6 the first estimate's velocity is uncertain to about
-        1 m/s, and a plan built on it throws the spacecraft out of the tube; one measurement
-        later it is 0.03-0.06 m/s. None burns from the first step.
+    velocity_gate_mps : float or None
+        While the filter's velocity sigma (observation entry 16) exceeds this (m/s, default 0.2),
+        the plan starts from the estimated position and the velocity of the nearest family point
+        to it (position-only), not from the filter's velocity. With the paper's
+        P0 = 1e-6 I6 the first estimate's velocity is uncertain to about 1 m/s (its position to
+        about 1 km after the first measurement), and a plan built on it throws the spacecraft out
+        of the tube; the spacecraft itself was placed near the family, so the family's velocity is
+        the better prior. One measurement later the sigma is 0.03-0.06 m/s and the gate is open.
+        Waiting instead (no impulse) loses the first interval, which near the Moon can carry a
+        20 km error past 100 km. None always uses the filter's velocity.
     """
 
     def __init__(
@@ -153,7 +167,7 @@ class FamilyNMPC:
         strategy: str = "fixed_chi",
         np_: int | None = None,
         nc: int | None = None,
-        substeps: int = 10,
+        substeps: int | None = None,
         q=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0),
         qt=None,
         r=1e-2,
@@ -162,7 +176,7 @@ class FamilyNMPC:
         solver: str = "gauss_newton",
         max_iter: int = 30,
         tol: float = 1e-6,
-        nav_gate_mps: float | None = 0.2,
+        velocity_gate_mps: float | None = 0.2,
     ):
         base = getattr(env, "unwrapped", env)
         for attr in ("model", "system", "config", "decode_observation", "decode_control_interval"):
@@ -182,7 +196,10 @@ class FamilyNMPC:
         self.nc = _int(d_nc if nc is None else nc, "nc", 1)
         if self.nc > self.np_:
             raise ValueError(f"nc must satisfy 1 <= nc <= np_ = {self.np_}, got {self.nc}")
-        self.substeps = _int(substeps, "substeps", 1)
+        kind = self.model.kind
+        self.substeps = _int(
+            DEFAULT_SUBSTEPS[kind] if substeps is None else substeps, "substeps", 1
+        )
         self.max_iter = _int(max_iter, "max_iter", 1)
         self.tol = float(tol)
         if not (math.isfinite(self.tol) and self.tol > 0):
@@ -199,9 +216,10 @@ class FamilyNMPC:
             )
         self.dv_max_mps = dv
         self._env_dv_mps = env_dv
-        if nav_gate_mps is not None and not (math.isfinite(nav_gate_mps) and nav_gate_mps > 0):
-            raise ValueError(f"nav_gate_mps must be None or finite and > 0, got {nav_gate_mps!r}")
-        self.nav_gate_mps = nav_gate_mps
+        gate = velocity_gate_mps
+        if gate is not None and not (math.isfinite(gate) and gate > 0):
+            raise ValueError(f"velocity_gate_mps must be None or finite and > 0, got {gate!r}")
+        self.velocity_gate_mps = gate
         self._action_scale = dv / env_dv
         self._dv_unit = self.system.from_mps(dv)
         self._bounds = self.model.submanifolds
@@ -283,7 +301,9 @@ class FamilyNMPC:
         jac = ca.vertcat(*blocks)
         self._jacobian_check = ca.Function("nmpc_jacobian", [w, p], [jac, r_j])
         h = ca.mtimes(jac.T, jac)
-        h = h + (1e-12 * ca.trace(h) / n + 1e-14) * ca.MX.eye(n)
+        # Levenberg-Marquardt damping (Marquardt's scaling), raised by the driver when a step fails
+        damp = ca.MX.sym("damping")
+        h = h + damp * ca.diag(ca.diag(h)) + (1e-12 * ca.trace(h) / n + 1e-14) * ca.MX.eye(n)
         g = ca.mtimes(jac.T, r_j)
         # the QP's own tolerances are absolute: give it gradients of order one (same minimiser)
         qs = 1.0 / (ca.norm_inf(g) + 1e-300)
@@ -297,8 +317,8 @@ class FamilyNMPC:
         f0 = ca.sumsqr(r_j)
         f1 = cost(w + d, p)
         gn = ca.Function(
-            "nmpc_gn_step", [w, p, lb, ub], [d, f0, 2 * ca.dot(g, d), f1],
-            ["w", "p", "lb", "ub"], ["d", "f0", "slope", "f1"],
+            "nmpc_gn_step", [w, p, lb, ub, damp], [d, f0, 2 * ca.dot(g, d), f1],
+            ["w", "p", "lb", "ub", "damping"], ["d", "f0", "slope", "f1"],
         )  # fmt: skip
         tag = (
             f"nmpc_{self.model.kind}_{'var' if n_chi > 1 else 'one'}_np{n_p}_nc{nc}_"
@@ -379,10 +399,14 @@ class FamilyNMPC:
         x = self._decode_state(o)
         ts = float(self._decode_interval(o))
         chi_obs, nu_obs = self._chi_nu(o)
-        if self.nav_gate_mps is not None and o[16] * self._env_dv_mps > self.nav_gate_mps:
-            row.k += 1
-            return np.zeros(3), {"status": "nav_gate", "iterations": 0, "cost": math.nan}
-        if row.k_ref < 0:  # the reference: the nearest member once the navigation is trusted
+        gated = (
+            self.velocity_gate_mps is not None and o[16] * self._env_dv_mps > self.velocity_gate_mps
+        )
+        if gated:  # the family's velocity at the nearest point to the estimated position
+            proj = self.model.project(x, chi_obs, nu_obs)
+            chi_obs, nu_obs = float(proj.chi), float(proj.nu)
+            x = np.concatenate([x[:3], proj.point[3:]])
+        if row.k_ref < 0:  # the reference: the starting member
             row.k_ref, row.chi_ref = row.k, chi_obs
             if self.strategy == "reference_trajectory":
                 row.nu_table = self._phase_table(chi_obs, nu_obs)
@@ -405,14 +429,15 @@ class FamilyNMPC:
             lb[n_u : n_u + n_chi], ub[n_u : n_u + n_chi] = -1.0, 1.0
             guess[n_u : n_u + n_chi] = np.clip(guess[n_u : n_u + n_chi], -1.0, 1.0)
         if self.strategy == "reference_trajectory":
-            nu_ref = self._reference_nu(row, ts)
+            nu_ref = self._phase_at(row.nu_table, row.k - row.k_ref + 1, ts)
             lb[n_u + n_chi :] = ub[n_u + n_chi :] = nu_ref
             guess[n_u + n_chi :] = nu_ref
         else:
             lb[n_u + n_chi :] = nu_guess - math.pi
             ub[n_u + n_chi :] = nu_guess + math.pi
         sol, status, iters, cost = self._solve(guess)
-        info = {"status": status, "iterations": iters, "cost": cost, "submanifold": j}
+        info = {"status": status, "iterations": iters, "cost": cost, "submanifold": j,
+                "velocity_gated": gated}  # fmt: skip
         if status == "converged":
             w = sol
         elif row.w is not None:  # the shifted previous plan
@@ -451,8 +476,9 @@ class FamilyNMPC:
 
     def _guess(self, row, x, ts, chi_obs, nu_obs, j, centre, half) -> np.ndarray:
         """The initial guess: the shifted previous plan (its chi re-expressed in the piece's
-        coordinate when the piece changed), or on a cold start no impulse and (chi, nu) of the
-        uncontrolled prediction, each state projected warm from the previous one's point."""
+        coordinate when the piece changed), or on a cold start no impulse and the motion of the
+        nearest member, (chi, nu) with nu advanced along it by Ts per step. (Projecting the
+        uncontrolled prediction instead fails near perilune, where it leaves the family fast.)"""
         n_u, n_chi = self._n_u, self._n_chi
         if row.w is not None:
             g = self._shift(row.w)
@@ -474,18 +500,10 @@ class FamilyNMPC:
             chi_last = centre + half * g[n_u + n_chi - 1]
             proj = self.model.project(xi, chi_last, g[-2])
             g[-1] = g[-2] + _wrap(float(proj.nu) - g[-2])
-        else:
+        else:  # the nominal motion of the nearest member: (chi, nu) advanced by its time law
             g = np.zeros(self._n)
-            chis, nus = np.empty(self.np_ + 1), np.empty(self.np_ + 1)
-            xi, c, v = x, chi_obs, nu_obs
-            for i in range(self.np_ + 1):
-                xi = dynamics.rk4_flow(xi, ts, self.substeps, self.system.mu)
-                proj = self.model.project(xi, c, v)
-                c, v = float(proj.chi), float(proj.nu)
-                chis[i], nus[i] = c, v
-            s = np.clip((chis - centre) / half, -1.0, 1.0)
-            g[n_u : n_u + n_chi] = s if n_chi > 1 else np.mean(s)
-            g[n_u + n_chi :] = np.unwrap(np.concatenate([[nu_obs], nus]))[1:]
+            g[n_u : n_u + n_chi] = np.clip((chi_obs - centre) / half, -1.0, 1.0)
+            g[n_u + n_chi :] = self._phase_at(self._phase_table(chi_obs, nu_obs), 1, ts)
         nus = g[n_u + n_chi :]
         nus -= 2 * math.pi * round(nus[0] / (2 * math.pi))
         return g
@@ -500,8 +518,10 @@ class FamilyNMPC:
         cost.inputs[1][:] = self._p
         w = np.clip(w0, self._lb, self._ub)
         f = math.nan
+        damping = 0.0
         for it in range(1, self.max_iter + 1):
             gn.inputs[0][:] = w
+            gn.inputs[4][0] = damping
             gn()
             d = gn.outputs[0]
             f0, slope, f_new = gn.outputs[1][0], gn.outputs[2][0], gn.outputs[3][0]
@@ -509,7 +529,7 @@ class FamilyNMPC:
                 return w, "non_finite", it, f0
             f = f0
             # converged: the step is negligible, or so is the decrease it could still bring
-            if float(np.max(np.abs(d))) <= self.tol or -slope <= _STALL * f0:
+            if float(np.max(np.abs(d))) <= self.tol or -slope <= _STALL:
                 if f_new <= f0:
                     w, f = w + d, f_new
                 return w, "converged", it, f
@@ -519,9 +539,13 @@ class FamilyNMPC:
                 cost.inputs[0][:] = w + alpha * d
                 cost()
                 f_new = cost.outputs[0][0]
-            if f_new > f0 + _ARMIJO * alpha * slope:
-                return w, "line_search", it, f
+            if f_new > f0 + _ARMIJO * alpha * slope:  # no descent along d: damp and retry
+                if damping >= _DAMPING_MAX:
+                    return w, "line_search", it, f
+                damping = max(10.0 * damping, _DAMPING_MIN)
+                continue
             w, f = w + alpha * d, f_new
+            damping = damping / 10.0 if damping > _DAMPING_MIN else 0.0
         return w, "max_iter", self.max_iter, f
 
     def _solve_ipopt(self, w0):
@@ -552,10 +576,11 @@ class FamilyNMPC:
         t = np.concatenate([[0.0], np.cumsum(0.5 * (inv[1:] + inv[:-1]) * (2 * math.pi / 4096))])
         return t, nu, direction
 
-    def _reference_nu(self, row: _Row, ts: float) -> np.ndarray:
-        """nu of the reference orbit at the prediction steps (times since the episode's start)."""
-        t_tab, nu_tab, direction = row.nu_table
-        times = (row.k - row.k_ref + 1 + np.arange(self.np_ + 1)) * ts
+    def _phase_at(self, table, k0: int, ts: float) -> np.ndarray:
+        """nu along a member (its :meth:`_phase_table`) at steps k0 .. k0 + Np after the table's
+        start."""
+        t_tab, nu_tab, direction = table
+        times = (k0 + np.arange(self.np_ + 1)) * ts
         revs, rem = np.divmod(times, t_tab[-1])
         return np.interp(rem, t_tab, nu_tab) + direction * 2 * math.pi * revs
 

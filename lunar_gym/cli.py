@@ -9,6 +9,9 @@ Subcommands
     the default mu it rewrites the shipped data; another mu writes to ``--out`` (default: the cache).
 ``orbit FAMILY (--jacobi C | --chi KM | --period TU) [--mu MU] [--json]``
     Every member matching, each corrected afresh.
+``simulate --env ID --controller NAME [--revs N] [--seed S] [--np N --nc N --substeps N]
+[--solver NAME] [--past-nc hold|coast] [--disturbance PRESET] [--plot PNG] [--json FILE]``
+    One closed-loop episode of a controller (an NMPC strategy or ``zero``) and its summary.
 """
 
 from __future__ import annotations
@@ -138,6 +141,104 @@ def _cmd_orbit(args) -> int:
     return 0
 
 
+CONTROLLERS = ("fixed_chi", "variable_chi", "fixed_orbit", "reference_trajectory", "zero")
+
+
+def _make_env(env_id: str, **kwargs):
+    import gymnasium as gym
+
+    import lunar_gym.envs  # noqa: F401  (registers the ids)
+
+    full = env_id if "/" in env_id else f"lunar_gym/{env_id}"
+    ids = sorted(k for k in gym.registry if k.startswith("lunar_gym/"))
+    if full not in ids:
+        raise ValueError(f"unknown env {env_id!r}; registered: {', '.join(ids)}")
+    return full, gym.make(full, **kwargs)
+
+
+def make_policy(env, controller: str, **nmpc):
+    """The policy named ``controller`` for ``env``: an NMPC strategy (keyword arguments of
+    :class:`controllers.nmpc.FamilyNMPC`, None meaning its default) or ``"zero"``."""
+    from controllers import ZeroPolicy
+    from controllers.nmpc import FamilyNMPC
+
+    if controller == "zero":
+        return ZeroPolicy()
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+    return FamilyNMPC(env, strategy=controller, **{k: v for k, v in nmpc.items() if v is not None})
+
+
+def _cmd_simulate(args) -> int:
+    from lunar_gym.rollout import rollout
+
+    kw = {"revolutions": args.revs}
+    if args.disturbance is not None:
+        kw["disturbance"] = args.disturbance
+    env_id, env = _make_env(args.env, **kw)
+    policy = make_policy(
+        env, args.controller, np_=args.np, nc=args.nc, substeps=args.substeps,
+        solver=args.solver, past_nc=args.past_nc,
+    )  # fmt: skip
+    r = rollout(env, policy, seed=args.seed)
+    summary = {
+        "env": env_id,
+        "controller": args.controller,
+        "seed": args.seed,
+        "revolutions": args.revs,
+        "np": getattr(policy, "np_", None),
+        "nc": getattr(policy, "nc", None),
+        "substeps": getattr(policy, "substeps", None),
+        "solver": getattr(policy, "solver", None),
+        "past_nc": getattr(policy, "past_nc", None),
+        "disturbance": env.unwrapped.config.disturbance
+        if isinstance(env.unwrapped.config.disturbance, str)
+        else "custom",
+        **{k: v for k, v in r.summary.items() if k != "revolutions"},
+        "revolutions_flown": r.summary["revolutions"],
+    }
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(summary, f, indent=1)
+    if args.plot:
+        from lunar_gym.plotting import plot_episode
+
+        plot_episode(
+            {args.controller: r}, env.unwrapped.model, args.plot,
+            title=f"{env_id}, {args.controller}, seed {args.seed}",
+        )  # fmt: skip
+    ok = "stayed in the tube" if r.success else f"ended early: {r.termination}"
+    print(f"{env_id}  {args.controller}  seed {args.seed}: {ok}")
+    if summary["np"] is not None:
+        print(
+            f"  NMPC Np {summary['np']}, Nc {summary['nc']}, N_T {summary['substeps']}, "
+            f"{summary['solver']}, past Nc: {summary['past_nc']}"
+        )
+    print(f"  revolutions flown       {summary['revolutions_flown']:.2f} of {args.revs:g}")
+    print(f"  dV total                {summary['dv_total_mps']:.3f} m/s")
+    print(f"  dV per revolution       {summary['dv_per_rev_mps']:.3f} m/s")
+    print(
+        f"  distance mean / max     {summary['distance_mean_km']:.2f} / {summary['distance_max_km']:.2f} km"
+    )
+    print(f"  chi drift               {summary['chi_drift']:.1f} km")
+    print(
+        f"  solve time median / p95 {summary['solve_ms_median']:.3f} / {summary['solve_ms_p95']:.3f} ms"
+    )
+    print(f"  solver failures         {summary['solver_failures']}")
+    print(
+        f"  estimation error RMS    {summary['est_position_rms_km']:.3f} km, "
+        f"{summary['est_velocity_rms_mps']:.4f} m/s"
+    )
+    return 0
+
+
+def _positive_float(text: str) -> float:
+    v = float(text)
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lunar-gym", description=__doc__.split("\n")[0])
     p.add_argument("-v", "--verbose", action="store_true", help="log progress at INFO level")
@@ -174,6 +275,21 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--mu", type=float, default=None, help="mass parameter (default 0.01215)")
     o.add_argument("--json", action="store_true", help="print JSON (one object per member)")
     o.set_defaults(func=_cmd_orbit)
+
+    sm = sub.add_parser("simulate", help="one closed-loop episode of a controller")
+    sm.add_argument("--env", default="lunar_gym/L2Halo-v0", help="registered env id")
+    sm.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS)
+    sm.add_argument("--revs", type=_positive_float, default=10.0, help="revolutions (10)")
+    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--np", type=int, default=None, help="prediction horizon (default by family)")
+    sm.add_argument("--nc", type=int, default=None, help="control horizon (default by family)")
+    sm.add_argument("--substeps", type=int, default=None, help="NMPC RK4 substeps N_T (10)")
+    sm.add_argument("--solver", default=None, help="gauss_newton (default) or ipopt")
+    sm.add_argument("--past-nc", default=None, help="hold (default) or coast")
+    sm.add_argument("--disturbance", default=None, help="paper, paper_biased, srp, sun, none")
+    sm.add_argument("--plot", default=None, help="write a figure (PNG)")
+    sm.add_argument("--json", default=None, help="write the summary as JSON")
+    sm.set_defaults(func=_cmd_simulate)
     return p
 
 

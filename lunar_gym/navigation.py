@@ -967,6 +967,53 @@ class EKF:
         """Measurement update only (no propagation): returns (x, P, nis) as :meth:`step`."""
         return self._run(x, P, z, None, _MODE_UPDATE)
 
+    def iterated_update(self, x, P, z, iterations: int = 10, tol: float = 1e-12):
+        """The iterated EKF's measurement update (Gauss-Newton on the measurement, the prior fixed):
+        for a prior so wide that one linearisation is poor, as the paper's P0 = 1e-6 I6 is
+        (384 km and 1 m/s), where a plain update leaves tens of km of error near the Moon.
+
+        x_{i+1} = x0 + K_i (r_i - H_i (x0 - x_i)), K_i = P0 H_i^T (H_i P0 H_i^T + R)^-1, with r_i
+        and H_i the residual and Jacobian at x_i, until the step is below ``tol``; the covariance
+        is the Joseph form at the last linearisation. Returns (x, P, nis) as :meth:`update` (the NIS
+        of the prior).
+        """
+        x0 = np.array(x, dtype=np.float64, ndmin=2)
+        p0 = np.array(P, dtype=np.float64, ndmin=3)
+        m, n = x0.shape
+        if p0.shape != (m, n, n) or n != self.n_states:
+            raise ValueError(
+                f"x (N, {self.n_states}) and P (N, n, n) must match, got {x0.shape}, {p0.shape}"
+            )
+        z = np.array(z, dtype=np.float64, ndmin=2)
+        xo, po, nis = np.empty_like(x0), np.empty_like(p0), np.empty(m)
+        for i in range(m):  # row by row, so a row's result never depends on its batch
+            xo[i], po[i], nis[i] = self._iterated_row(x0[i], p0[i], z[i : i + 1], iterations, tol)
+        return xo, po, nis
+
+    def _iterated_row(self, x0, p0, z, iterations, tol):
+        meas, r_cov, n = self.measurements, self.measurements.R, self.n_states
+        h = np.zeros((3, n))
+
+        def linearise(x):
+            h[:, :6] = meas.jacobian(x[None, :6])[0]
+            ph = p0 @ h.T
+            s_mat = h @ ph + r_cov
+            return meas.residual(x[None, :6], z)[0], s_mat, ph @ np.linalg.inv(s_mat)
+
+        res, s_mat, gain = linearise(x0)
+        nis = float(res @ np.linalg.solve(s_mat, res))
+        xi = x0
+        for _ in range(iterations):
+            x_new = x0 + gain @ (res - h @ (x0 - xi))
+            step = np.max(np.abs(x_new - xi))
+            xi = x_new
+            res, s_mat, gain = linearise(xi)
+            if step <= tol:
+                break
+        a = np.eye(n) - gain @ h
+        p_new = a @ p0 @ a.T + gain @ r_cov @ gain.T
+        return xi, 0.5 * (p_new + p_new.T), nis
+
 
 def nees(x_est, P, truth) -> np.ndarray:
     """Normalised estimation error squared, e^T P^-1 e with e = x_est - truth, per row.

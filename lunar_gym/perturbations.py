@@ -76,7 +76,12 @@ def _sun_phase(rng: np.random.Generator, shared: dict) -> float:
 class Component:
     """A disturbance component. Subclasses override :meth:`start` and :meth:`held` or :meth:`sun`."""
 
-    #: Gaussian white noise the filter should model for this component (LU/TU^2 per axis).
+    #: True when the acceleration is redrawn every substep (white); False when it is constant or
+    #: slowly varying over a control interval, so that it adds up coherently over the substeps.
+    white = False
+
+    #: Gaussian noise the filter should model for this component (LU/TU^2 per axis), as if it were
+    #: redrawn every substep (see :meth:`Disturbance.filter_sigma` for the coherent ones).
     def filter_sigma(self, system: CR3BPSystem) -> float:
         return 0.0
 
@@ -98,6 +103,7 @@ class WhiteAcceleration(Component):
     """Zero-mean Gaussian acceleration, ``sigma`` LU/TU^2 per axis, redrawn every substep."""
 
     sigma: float = 1e-3
+    white = True
 
     def __post_init__(self):
         _check_nonneg(self.sigma, "WhiteAcceleration sigma")
@@ -189,9 +195,19 @@ class Disturbance:
             raise ValueError("at most one SunGravity component")
         object.__setattr__(self, "components", comps)
 
-    def filter_sigma(self, system: CR3BPSystem) -> float:
-        """White-acceleration sigma (LU/TU^2) a filter should assume for this disturbance."""
-        return math.sqrt(sum(c.filter_sigma(system) ** 2 for c in self.components))
+    def filter_sigma(self, system: CR3BPSystem, substeps: int = 1) -> float:
+        """White-acceleration sigma (LU/TU^2, redrawn every one of ``substeps`` substeps) a filter
+        without bias states should assume for this disturbance.
+
+        A component constant over the interval adds up coherently: its velocity error over n
+        substeps of length h is a n h, where white noise of sigma gives sigma h sqrt(n). So the
+        coherent components count sqrt(n) times their sigma (a filter assuming less is
+        overconfident and, under ``paper_biased``, lets the estimate drift by tenths of a m/s).
+        """
+        n = max(int(substeps), 1)
+        return math.sqrt(
+            sum(c.filter_sigma(system) ** 2 * (1 if c.white else n) for c in self.components)
+        )
 
     def start(self, rng: np.random.Generator, system: CR3BPSystem) -> list[dict]:
         """Per-episode draws of every component, in order (one Sun phase shared by all)."""

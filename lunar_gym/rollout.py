@@ -28,6 +28,10 @@ class Rollout:
         Nondimensional states.
     dv_mps : (n,)
         Impulse magnitude applied at each step.
+    impulses_mps : (n, 3)
+        The impulses (rotating frame), applied at the start of each step.
+    control_interval : float
+        Ts of the episode, TU.
     chi, nu : (n + 1,)
         Nearest family point of the truth.
     distance_km : (n + 1,)
@@ -45,6 +49,8 @@ class Rollout:
     truth: np.ndarray
     estimate: np.ndarray
     dv_mps: np.ndarray
+    impulses_mps: np.ndarray
+    control_interval: float
     chi: np.ndarray
     nu: np.ndarray
     distance_km: np.ndarray
@@ -65,7 +71,8 @@ def rollout(env, policy, seed: int | None = None, options: dict | None = None) -
     rec = {
         k: [info[k]] for k in ("time_days", "true_state", "estimate", "chi", "nu", "distance_km")
     }
-    dv, solve = [], []
+    dv, impulses, solve = [], [], []
+    dv_max = float(base.config.dv_max_mps)
     failures = 0
     episode_start = np.ones(1, dtype=bool)
     while True:
@@ -76,6 +83,7 @@ def rollout(env, policy, seed: int | None = None, options: dict | None = None) -
         last = getattr(policy, "last_info", None)
         if last and "fallback" in last[0]:
             failures += 1
+        impulses.append(np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * dv_max)
         obs, _, terminated, truncated, info = env.step(action)
         for k, v in rec.items():
             v.append(info[k])
@@ -88,6 +96,8 @@ def rollout(env, policy, seed: int | None = None, options: dict | None = None) -
         truth=np.asarray(rec["true_state"]),
         estimate=np.asarray(rec["estimate"]),
         dv_mps=np.asarray(dv, dtype=np.float64),
+        impulses_mps=np.asarray(impulses).reshape(-1, 3),
+        control_interval=float(base.control_interval),
         chi=chi,
         nu=np.asarray(rec["nu"], dtype=np.float64),
         distance_km=np.asarray(rec["distance_km"], dtype=np.float64),

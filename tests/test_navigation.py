@@ -249,6 +249,37 @@ BURN_IN = 5
 NEES_STRIDE = 3
 
 
+def test_iterated_update_equals_the_update_when_linear_and_wins_when_not(halo, jpl):
+    for bias in (False, True):
+        ekf = EKF(0.1, 5, SYSTEM, estimate_bias=bias)
+        m = ekf.n_states
+        rng = np.random.default_rng(8)
+        truth = halo[0]
+        tight = _spd(rng, m, 1e-14)  # metres: one linearisation is exact enough
+        x = np.concatenate([truth + 1e-7 * rng.standard_normal(6), np.zeros(3)])[:m]
+        z = ekf.measurements.measure(truth[None], rng.standard_normal((1, 3)))
+        a, pa, na = ekf.update(x[None], tight[None], z)
+        b, pb, nb = ekf.iterated_update(x[None], tight[None], z)
+        assert np.abs(a - b).max() < 1e-12 and np.abs(pa - pb).max() < 1e-6 * np.abs(pa).max()
+        assert nb[0] == pytest.approx(na[0], rel=1e-6)
+    # the paper's prior (384 km, 1 m/s) at an NRHO's perilune, where it spans a few degrees of the
+    # line of sight: iterating brings the position error down to the measurement noise
+    nrho = next(o for o in jpl["orbits"] if o["name"] == "L2 southern 9:2 NRHO")
+    t = np.linspace(0, nrho["period"], 2001)
+    xs = dynamics.propagate(np.array(nrho["state"]), nrho["period"], MU, t_eval=t)
+    truth = xs[np.argmin(np.linalg.norm(xs[:, :3] - [1 - MU, 0, 0], axis=1))]
+    ekf = EKF(0.1, 5, SYSTEM)
+    errors = {"plain": [], "iterated": []}
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        x0, p0 = ekf.initial_estimate(truth[None], rng)
+        z = ekf.measurements.measure(truth[None], rng.standard_normal((1, 3)))
+        for name, fn in (("plain", ekf.update), ("iterated", ekf.iterated_update)):
+            xu, _, _ = fn(x0, p0, z)
+            errors[name].append(SYSTEM.to_km(np.linalg.norm(xu[0, :3] - truth[:3])))
+    assert np.median(errors["iterated"]) < 2.0 < np.median(errors["plain"]), errors
+
+
 def test_filter_is_consistent_on_the_l2_halo(halo):
     """50 runs x 40 intervals (T/20, 50 substeps): time-averaged NEES and NIS in their 95% bands.
 

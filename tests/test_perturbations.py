@@ -96,6 +96,13 @@ def test_composition_adds_components_and_filter_sigma():
     d = make_disturbance([WhiteAcceleration(1e-3), BiasAcceleration(1e-3), SunGravity()])
     assert len(d.components) == 3
     assert d.filter_sigma(SYSTEM) > 1e-3
+    # coherent components count sqrt(n) times over n substeps, white noise once
+    white, bias = WhiteAcceleration(1e-3), BiasAcceleration(2e-3)
+    both = make_disturbance([white, bias])
+    assert both.filter_sigma(SYSTEM, 50) == pytest.approx(
+        np.sqrt(1e-6 + 50 * (2e-3) ** 2 / 3), rel=1e-12
+    )
+    assert make_disturbance([white]).filter_sigma(SYSTEM, 50) == pytest.approx(1e-3, rel=1e-12)
 
 
 def test_bad_disturbances_are_rejected():

@@ -68,7 +68,7 @@ class EnvConfig:
     range_sigma_km: float = 1.0
     los_sigma_arcsec: float = 10.0
     estimate_bias: bool = False
-    initial_position_sigma_km: float = 10.0
+    initial_position_sigma_km: float = 1.0
     initial_velocity_sigma_mps: float = 0.01
     tube_radius_km: float = 100.0
     distance_scale_km: float = 10.0
@@ -161,7 +161,7 @@ class Simulator:
         comps = self.disturbance.components
         if config.estimate_bias:  # the bias is a filter state: not process noise
             comps = tuple(c for c in comps if not isinstance(c, BiasAcceleration))
-        self.accel_sigma = max(Disturbance(comps).filter_sigma(s), 1e-8)
+        self.accel_sigma = max(Disturbance(comps).filter_sigma(s, config.substeps), 1e-8)
         self.n_est = 9 if config.estimate_bias else 6
         # one filter for every row; each row passes its own interval at every step, so the dt given
         # here (1 TU) is never used
@@ -249,7 +249,8 @@ class Simulator:
             x0, p0 = self.ekf.initial_estimate(x, gens)
             noise = np.stack([g.standard_normal(3) for g in gens])
             z = self.measurements.measure(x, noise)
-            x0, p0, nis = self.ekf.update(x0, p0, z)  # the first measurement set, at t = 0
+            # the first measurement set, at t = 0: iterated, the prior being wide (384 km, 1 m/s)
+            x0, p0, nis = self.ekf.iterated_update(x0, p0, z)
             self.est[rows], self.cov[rows], self.nis[rows] = x0, p0, nis
         else:
             self.est[rows, :6] = x

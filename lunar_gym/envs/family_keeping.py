@@ -109,7 +109,12 @@ class FamilyKeepingEnv(gym.Env):
       estimate is the truth), ``observer`` (``"moon"``, ``"earth"`` or a point in LU),
       ``range_sigma_km`` (1 km), ``los_sigma_arcsec`` (10 arcsec), ``estimate_bias`` (False: a
       6-state EKF; True: 9 states with a constant acceleration bias, reported in ``info``).
-    * ``initial_position_sigma_km`` (10 km), ``initial_velocity_sigma_mps`` (0.01 m/s).
+    * ``initial_position_sigma_km`` (1 km), ``initial_velocity_sigma_mps`` (0.01 m/s): the
+      insertion error about the drawn family point. With 10 km per axis, episodes that start
+      within an interval of an NRHO's perilune (or a large L1 Lyapunov orbit's Moon-side passage)
+      leave a 100 km tube during that first interval whatever the controller does with the
+      paper's initial navigation error (4 of 30 NRHO episodes with the NMPC; it survived them
+      only with perfect knowledge).
     * ``tube_radius_km`` (100 km), ``distance_scale_km`` (10 km), ``dv_scale_mps`` (0.1 m/s),
       ``dv_weight`` (1), ``start_margin`` (0.05).
     * ``render_mode``: ``"rgb_array"`` (a uint8 frame: the trajectory so far against the family in

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lunar_gym import dynamics
+from lunar_gym.plotting import family_orbits_km
 
 __all__ = ["Renderer"]
 
@@ -15,14 +15,7 @@ class Renderer:
     def __init__(self, model, mode: str, n_members: int = 7):
         self.model = model
         self.mode = mode
-        s = model.system
-        m = model.members
-        idx = np.linspace(0, len(m["period"]) - 1, n_members).round().astype(int)
-        self.family = [
-            s.to_km(dynamics.propagate(m["state"][i], m["period"][i], s.mu,
-                                       t_eval=np.linspace(0, m["period"][i], 300))[:, :3])
-            for i in idx
-        ]  # fmt: skip
+        self.family = family_orbits_km(model, n_members)
         self.truth: list[np.ndarray] = []
         self.est: list[np.ndarray] = []
         self._fig = None

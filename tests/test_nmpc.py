@@ -1,0 +1,228 @@
+"""The family-tracking NMPC: derivatives, agreement with IPOPT, closed loops, fallbacks, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import lunar_gym  # noqa: F401
+from controllers import ZeroPolicy
+from controllers._codegen import compile_functions
+from controllers.nmpc import FamilyNMPC
+from lunar_gym import dynamics
+from lunar_gym.rollout import rollout
+
+IDS = [f"lunar_gym/{n}-v0" for n in
+       ("L1Lyapunov", "L2Lyapunov", "L1Halo", "L2Halo", "L1NRHO", "L2NRHO")]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def halo_env():
+    return gym.make("lunar_gym/L2Halo-v0", revolutions=3)
+
+
+def _problem(policy, obs):
+    """Set the policy's parameters and bounds for ``obs`` as its first step would; the guess."""
+    from controllers.nmpc import _Row
+
+    x = policy._decode_state(obs)
+    ts = float(policy._decode_interval(obs))
+    chi, nu = policy._chi_nu(obs)
+    j = policy._piece_of(chi)
+    centre, half = policy._set_piece(j)
+    policy._p[:6], policy._p[6], policy._p[7], policy._p[8:11] = x, ts, policy._dv_unit, 0.0
+    return policy._guess(_Row(), x, ts, chi, nu, j, centre, half)
+
+
+def test_codegen_round_trip_and_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("LUNAR_GYM_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("tiny_f", [x], [ca.vertcat(ca.sin(x[0]) * x[1], x[2] ** 2)])
+    c = compile_functions([f], "tiny")["tiny_f"]
+    c.inputs[0][:] = [0.3, 2.0, -1.5]
+    assert c() == 0
+    assert np.allclose(c.outputs[0], np.array(f([0.3, 2.0, -1.5])).ravel(), rtol=1e-15)
+    libs = list((tmp_path / "nmpc").glob("tiny_*.so"))
+    assert len(libs) == 1
+    mtime = libs[0].stat().st_mtime_ns
+    compile_functions([f], "tiny")  # the same source: loaded, not rebuilt
+    assert libs[0].stat().st_mtime_ns == mtime
+    g = ca.Function("tiny_f", [x], [ca.vertcat(ca.cos(x[0]), x[2])])
+    compile_functions([g], "tiny")  # another problem: another library
+    assert len(list((tmp_path / "nmpc").glob("tiny_*.so"))) == 2
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"strategy": "fixed_chi"},
+        {"strategy": "variable_chi", "past_nc": "coast", "np_": 4, "nc": 2},
+        {"strategy": "fixed_chi", "np_": 3, "nc": 3, "q": np.diag([1, 2, 3, 0.1, 0.2, 0.3])},
+    ],
+)
+def test_residual_jacobian_matches_finite_differences(halo_env, kw):
+    policy = FamilyNMPC(halo_env, **kw)
+    obs, _ = halo_env.reset(seed=1)
+    w = _problem(policy, obs)
+    rng = np.random.default_rng(0)
+    w[: policy._n_u] = 0.3 * rng.standard_normal(policy._n_u)
+    jac, r = (np.array(v) for v in policy._jacobian_check(w, policy._p))
+    eps = 1e-6
+    fd = np.empty_like(jac)
+    for k in range(w.size):
+        e = np.zeros_like(w)
+        e[k] = eps
+        up = np.array(policy._jacobian_check(w + e, policy._p)[1]).ravel()
+        dn = np.array(policy._jacobian_check(w - e, policy._p)[1]).ravel()
+        fd[:, k] = (up - dn) / (2 * eps)
+    assert np.abs(jac - fd).max() <= 1e-6 * np.abs(jac).max()
+    # the residual is the cost's: f = |r|^2
+    policy._cost.inputs[0][:] = w
+    policy._cost.inputs[1][:] = policy._p
+    policy._cost()
+    assert policy._cost.outputs[0][0] == pytest.approx(float(r.ravel() @ r.ravel()), rel=1e-12)
+
+
+def test_gauss_newton_and_ipopt_solve_the_same_problem(halo_env):
+    gn = FamilyNMPC(halo_env, velocity_gate_mps=None)
+    ip = FamilyNMPC(halo_env, solver="ipopt", velocity_gate_mps=None)
+    for seed in (2, 3):
+        obs, _ = halo_env.reset(seed=seed)
+        a_gn, _ = gn.predict(obs, episode_start=np.ones(1, bool))
+        a_ip, _ = ip.predict(obs, episode_start=np.ones(1, bool))
+        assert gn.last_info[0]["status"] == ip.last_info[0]["status"] == "converged"
+        # the same minimiser: impulses agree to 1e-4 of the bound (0.1 mm/s), costs to 1e-6
+        assert np.abs(a_gn - a_ip).max() < 1e-4
+        assert gn.last_info[0]["cost"] == pytest.approx(ip.last_info[0]["cost"], rel=1e-6)
+
+
+def test_reference_phase_follows_the_member(halo_env):
+    policy = FamilyNMPC(halo_env, strategy="reference_trajectory")
+    model, s = policy.model, policy.system
+    chi, nu0 = float(np.mean(model.chi_range)), 0.4
+    table = policy._phase_table(chi, nu0)
+    assert table[0][-1] == pytest.approx(model.period(chi), rel=1e-6)  # one revolution
+    ts = model.period(chi) / 20
+    nus = policy._phase_at(table, 1, ts)
+    flown = dynamics.propagate(model.evaluate(chi, nu0), 7 * ts, s.mu,
+                               t_eval=ts * np.arange(1, policy.np_ + 2))  # fmt: skip
+    diff = np.angle(np.exp(1j * (nus - model.nu_angle(flown))))
+    assert np.abs(diff).max() < 1e-4
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_fixed_chi_keeps_every_env_in_its_tube_with_the_ekf(env_id):
+    env = gym.make(env_id, revolutions=10)
+    policy = FamilyNMPC(env)
+    for seed in range(5):
+        r = rollout(env, policy, seed=seed)
+        assert r.success, (env_id, seed, r.termination, r.summary)
+        assert r.summary["solver_failures"] == 0
+        assert r.summary["distance_max_km"] < env.unwrapped.config.tube_radius_km
+
+
+def test_family_tracking_saves_fuel_over_reference_tracking():
+    env = gym.make("lunar_gym/L2Halo-v0", revolutions=5)
+    dv = {}
+    for strategy in ("fixed_chi", "variable_chi", "reference_trajectory"):
+        policy = FamilyNMPC(env, strategy=strategy)
+        runs = [rollout(env, policy, seed=s) for s in range(3)]
+        assert all(r.success for r in runs), strategy
+        dv[strategy] = np.mean([r.summary["dv_total_mps"] for r in runs])
+    assert dv["fixed_chi"] < 0.8 * dv["reference_trajectory"], dv
+    assert abs(dv["variable_chi"] / dv["fixed_chi"] - 1.0) < 0.15, dv
+
+
+def test_zero_impulses_leave_the_tube_where_the_nmpc_stays(halo_env):
+    env = gym.make("lunar_gym/L2Halo-v0", revolutions=10)
+    assert not rollout(env, ZeroPolicy(), seed=0).success
+    assert rollout(env, FamilyNMPC(env), seed=0).success
+
+
+def test_solver_failures_fall_back_and_the_episode_goes_on(halo_env, monkeypatch):
+    policy = FamilyNMPC(halo_env)
+    real = policy._solve
+    calls = {"n": 0}
+
+    def flaky(w0):
+        calls["n"] += 1
+        w, status, it, f = real(w0)
+        if calls["n"] == 1 or calls["n"] % 4 == 0:
+            return w * np.nan, "non_finite", it, math.nan
+        return w, status, it, f
+
+    monkeypatch.setattr(policy, "_solve", flaky)
+    obs, _ = halo_env.reset(seed=0)
+    policy.reset()
+    action, _ = policy.predict(obs)  # the first solve fails: no plan to fall back on
+    assert policy.last_info[0]["fallback"] == "no_impulse" and np.all(action == 0)
+    fallbacks = 0
+    for _ in range(30):
+        plan = policy._rows[0].w
+        obs, _, terminated, truncated, _ = halo_env.step(action)
+        assert not terminated
+        action, _ = policy.predict(obs)
+        info = policy.last_info[0]
+        if "fallback" in info:
+            fallbacks += 1
+            assert info["fallback"] == "shifted_plan"
+            shifted = policy._shift(plan)[:3] * policy._action_scale
+            assert np.allclose(action, shifted, atol=1e-6)  # the previous plan's next impulse
+    assert fallbacks >= 6
+    r = rollout(halo_env, policy, seed=0)  # the summary counts them
+    assert r.summary["solver_failures"] > 0 and r.success
+
+
+def test_predict_follows_the_sb3_protocol(halo_env):
+    policy = FamilyNMPC(halo_env)
+    venv = gym.make_vec("lunar_gym/L2Halo-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    obs, _ = venv.reset(seed=0)
+    actions, state = policy.predict(obs, episode_start=np.ones(2, bool))
+    assert actions.shape == (2, 3) and actions.dtype == np.float32 and state is None
+    assert np.all(np.abs(actions) <= 1.0) and len(policy.last_info) == 2
+    single = FamilyNMPC(halo_env)
+    a0, _ = single.predict(obs[0], episode_start=np.ones(1, bool))
+    assert np.allclose(a0, actions[0], atol=1e-6)  # rows are independent problems
+    evaluation = pytest.importorskip("stable_baselines3.common.evaluation")
+    mean, _ = evaluation.evaluate_policy(policy, gym.make("lunar_gym/L2Halo-v0", revolutions=1),
+                                         n_eval_episodes=1)  # fmt: skip
+    assert np.isfinite(mean)
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"strategy": "tracking"}, "strategy"),
+        ({"solver": "snopt"}, "solver"),
+        ({"past_nc": "drift"}, "past_nc"),
+        ({"np_": 2, "nc": 3}, "nc"),
+        ({"np_": 0}, "np_"),
+        ({"nc": 1.5}, "nc"),
+        ({"substeps": 0}, "substeps"),
+        ({"q": np.ones(5)}, "q"),
+        ({"q": -np.ones(6)}, "q"),
+        ({"r": np.zeros(3)}, "positive definite"),
+        ({"qt": np.arange(36.0).reshape(6, 6)}, "symmetric"),
+        ({"dv_max_mps": 5.0}, "dv_max_mps"),
+        ({"dv_max_mps": -1.0}, "dv_max_mps"),
+        ({"tol": 0.0}, "tol"),
+        ({"velocity_gate_mps": -1.0}, "velocity_gate_mps"),
+    ],
+)
+def test_bad_arguments_fail_at_construction(halo_env, kw, match):
+    with pytest.raises(ValueError, match=match):
+        FamilyNMPC(halo_env, **kw)
+
+
+def test_bad_env_and_observations_are_rejected(halo_env):
+    with pytest.raises(TypeError, match="family-keeping env"):
+        FamilyNMPC(gym.make("Pendulum-v1"))
+    policy = FamilyNMPC(halo_env)
+    with pytest.raises(ValueError, match="observation"):
+        policy.predict(np.zeros(18, np.float32))
+    with pytest.raises(ValueError, match="observation"):
+        policy.predict(np.full(19, np.nan, np.float32))

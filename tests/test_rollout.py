@@ -1,0 +1,73 @@
+"""Rollouts, their summaries and the ``lunar-gym simulate`` command."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import lunar_gym  # noqa: F401
+from controllers import ZeroPolicy
+from lunar_gym.cli import main
+from lunar_gym.rollout import rollout
+
+SIMULATE_KEYS = {
+    "env", "controller", "seed", "revolutions", "np", "nc", "substeps", "solver",
+    "dv_total_mps", "dv_per_rev_mps", "distance_mean_km", "distance_max_km", "chi_drift",
+    "solve_ms_median", "solve_ms_p95", "solver_failures", "est_position_rms_km",
+    "est_velocity_rms_mps", "success",
+}  # fmt: skip
+
+
+def test_rollout_series_and_summary_agree_with_the_env():
+    env = gym.make("lunar_gym/L2Halo-v0", revolutions=1)
+    r = rollout(env, ZeroPolicy(), seed=0)
+    n = r.dv_mps.size
+    assert r.truth.shape == (n + 1, 6) and r.estimate.shape == (n + 1, 6)
+    assert r.distance_km.shape == r.chi.shape == r.time_days.shape == (n + 1,)
+    assert r.solve_ms.shape == (n,) and np.all(r.dv_mps == 0)
+    s = r.summary
+    assert s["dv_total_mps"] == 0 and s["distance_max_km"] == pytest.approx(r.distance_km.max())
+    sys_ = env.unwrapped.system
+    err = sys_.to_km(np.linalg.norm(r.estimate[:, :3] - r.truth[:, :3], axis=1))
+    assert s["est_position_rms_km"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-12)
+    assert s["success"] == r.success and (s["termination"] == "") == r.success
+    # the same seed again: the same episode
+    again = rollout(env, ZeroPolicy(), seed=0)
+    assert np.array_equal(again.truth, r.truth)
+
+
+def test_simulate_writes_its_summary_and_plot(tmp_path, capsys):
+    out, png = tmp_path / "s.json", tmp_path / "s.png"
+    code = main(["simulate", "--env", "lunar_gym/L2Halo-v0", "--controller", "fixed_chi",
+                 "--revs", "1", "--seed", "3", "--json", str(out), "--plot", str(png)])  # fmt: skip
+    assert code == 0
+    summary = json.loads(out.read_text())
+    assert SIMULATE_KEYS <= set(summary)
+    assert summary["success"] is True and summary["np"] == 6 and summary["solver"] == "gauss_newton"
+    assert png.stat().st_size > 20_000
+    text = capsys.readouterr().out
+    assert "dV total" in text and "m/s" in text and "stayed in the tube" in text
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["--env", "lunar_gym/Nowhere-v0"], "unknown env"),
+        (["--controller", "fixed_chi", "--np", "2", "--nc", "3"], "nc"),
+        (["--solver", "snopt"], "solver"),
+        (["--disturbance", "storm"], "storm"),
+    ],
+)
+def test_simulate_rejects_bad_arguments(argv, match, capsys):
+    assert main(["simulate", "--revs", "0.1", *argv]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_simulate_rejects_unknown_controllers_and_revolutions(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--controller", "pid"])
+    with pytest.raises(SystemExit):
+        main(["simulate", "--revs", "-1"])

@@ -41,9 +41,12 @@ def main() -> None:
     ap.add_argument("--past-nc", default="hold,coast")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--revs", type=float, default=10)
+    ap.add_argument("--np", type=int, default=None, help="prediction horizon (default by family)")
+    ap.add_argument("--nc", type=int, default=None, help="control horizon (default by family)")
     ap.add_argument("--json")
     args = ap.parse_args()
     rows = []
+    horizons = {k: v for k, v in (("np_", args.np), ("nc", args.nc)) if v is not None}
     t0 = time.perf_counter()
     print(f"{'env':15} {'disturbance':13} {'past Nc':7} {'strategy':21} {'dV m/s':>8} "
           f"{'/ref':>6} {'dmax km':>8} {'ok':>4} {'solve ms':>8}")  # fmt: skip
@@ -51,7 +54,7 @@ def main() -> None:
         for dist in args.disturbances.split(","):
             for past in args.past_nc.split(","):
                 res = {
-                    st: run(env_id, dist, st, past, args.seeds, args.revs)
+                    st: run(env_id, dist, st, past, args.seeds, args.revs, **horizons)
                     for st in args.strategies.split(",")
                 }
                 ref = res.get("reference_trajectory")

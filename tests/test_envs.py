@@ -209,7 +209,9 @@ def test_nothing_non_finite_leaves_step_and_bad_input_is_rejected():
             FamilyKeepingEnv(**kwargs)
 
 
-@pytest.mark.parametrize("env_id", ["lunar_gym/L2Halo-v0", "lunar_gym/L1Lyapunov-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["lunar_gym/L2Halo-v0", "lunar_gym/L1Lyapunov-v0", "lunar_gym/L2NRHO-v0"]
+)
 def test_env_filter_is_consistent_over_50_runs(env_id):
     """Time-averaged NEES (6 dof) and NIS (3 dof) of the env's own EKF inside their 95% bands.
 

@@ -82,6 +82,7 @@ DEFAULT_SUBSTEPS = {"lyapunov": 10, "halo": 10, "nrho": 50}
 
 _ARMIJO = 1e-4
 _BACKTRACKS = 12
+_P_COEF = 14  # index of the first model coefficient in the parameter vector
 # first-order decrease (cost units: km^2) below which iterating gains nothing: 1e-6 km^2 is the
 # R-cost of a 0.03 mm/s change of impulse under the paper's weights
 _STALL = 1e-6
@@ -161,6 +162,15 @@ class FamilyNMPC:
         the better prior. One measurement later the sigma is 0.03-0.06 m/s and the gate is open.
         Waiting instead (no impulse) loses the first interval, which near the Moon can carry a
         20 km error past 100 km. None always uses the filter's velocity.
+    use_bias_estimate : bool
+        Beyond the paper: predict with the filter's estimate of a constant acceleration bias
+        (observation entries 19-21; the env must be made with ``estimate_bias=True``).
+    bias_offset_km : float, optional
+        Beyond the paper, with ``use_bias_estimate``: aim at the family displaced towards where
+        the estimated bias balances gravity, by at most this many km. A constant bias a moves the
+        libration point by delta = -U^-1 a (U the effective potential's Hessian there: 50-180 km
+        per 1e-3 LU/TU^2 near L2), so on the displaced family the bias does part of the station
+        keeping. None: the family itself.
     """
 
     def __init__(
@@ -179,6 +189,8 @@ class FamilyNMPC:
         max_iter: int = 30,
         tol: float = 1e-6,
         velocity_gate_mps: float | None = 0.2,
+        use_bias_estimate: bool = False,
+        bias_offset_km: float | None = None,
     ):
         base = getattr(env, "unwrapped", env)
         for attr in ("model", "system", "config", "decode_observation", "decode_control_interval"):
@@ -222,6 +234,26 @@ class FamilyNMPC:
         if gate is not None and not (math.isfinite(gate) and gate > 0):
             raise ValueError(f"velocity_gate_mps must be None or finite and > 0, got {gate!r}")
         self.velocity_gate_mps = gate
+        if use_bias_estimate and not cfg.estimate_bias:
+            raise ValueError(
+                "use_bias_estimate needs the env's bias estimate: make the env with estimate_bias=True"
+            )
+        self.use_bias_estimate = bool(use_bias_estimate)
+        self._obs_size = 22 if cfg.estimate_bias else 19
+        self._decode_bias = getattr(base, "decode_bias", None)
+        if bias_offset_km is not None:
+            if not use_bias_estimate:
+                raise ValueError("bias_offset_km needs use_bias_estimate=True")
+            if not (math.isfinite(bias_offset_km) and 0 < bias_offset_km < cfg.tube_radius_km):
+                raise ValueError(
+                    f"bias_offset_km must be None or in (0, {cfg.tube_radius_km}) (the env's "
+                    f"tube), got {bias_offset_km!r}"
+                )
+        self.bias_offset_km = None if bias_offset_km is None else float(bias_offset_km)
+        hxx, hyy, hzz, hxy, hxz, hyz = dynamics.cr3bp_potential_hessian(
+            self.model.libration_point_x, 0.0, 0.0, self.system.mu
+        )
+        self._u_lp = np.array([[hxx, hxy, hxz], [hxy, hyy, hyz], [hxz, hyz, hzz]])
         self._action_scale = dv / env_dv
         self._dv_unit = self.system.from_mps(dv)
         self._bounds = self.model.submanifolds
@@ -244,16 +276,18 @@ class FamilyNMPC:
         step_stm = dynamics.casadi_rk4_stm(self.system.mu, self.substeps)
         n, n_u, n_chi = self._n, self._n_u, self._n_chi
         w = ca.MX.sym("w", n)
-        # parameters: x0 (6), Ts, impulse unit, bias acceleration (3), coefficients (6 x n_terms)
-        self._n_par = 11 + 6 * n_terms
+        # parameters: x0 (6), Ts, impulse unit, bias acceleration (3), target offset (3),
+        # coefficients (6 x n_terms)
+        self._n_par = _P_COEF + 6 * n_terms
         p = ca.MX.sym("p", self._n_par)
         x0, ts, unit, acc = p[:6], p[6], p[7], p[8:11]
-        coef = ca.reshape(p[11:], 6, n_terms)
+        offset = ca.vertcat(p[11:14], 0, 0, 0)  # the target's displacement from the family, LU
+        coef = ca.reshape(p[_P_COEF:], 6, n_terms)
+        scale = 1.0 / self.system.from_km(1.0)  # residuals in km
+        lq, lqt, lr = (ca.DM(v) * scale for v in (self._lq, self._lqt, self._lr))
         u = ca.reshape(w[:n_u], 3, nc)
         s = w[n_u : n_u + n_chi]
         nus = w[n_u + n_chi :]
-        scale = 1.0 / self.system.from_km(1.0)  # residuals in km
-        lq, lqt, lr = (ca.DM(v) * scale for v in (self._lq, self._lqt, self._lr))
         zero = ca.MX.zeros(3)
 
         def impulse(i):  # dV of prediction step i (0-based) and which u column it is
@@ -269,10 +303,9 @@ class FamilyNMPC:
             dv, _ = impulse(i)
             x = step(x, dv, ts, acc)
             b = basis(s[min(i, n_chi - 1)], nus[i])[0]
-            res.append(ca.mtimes(lqt if i == n_p else lq, x - ca.mtimes(coef, b)))
+            res.append(ca.mtimes(lqt if i == n_p else lq, x - ca.mtimes(coef, b) - offset))
         res += [ca.mtimes(lr, u[:, i] * unit) for i in range(nc)]
         r = ca.vertcat(*res)
-        self._residual_mx = (w, p, r)
         cost = ca.Function("nmpc_cost", [w, p], [ca.sumsqr(r)], ["w", "p"], ["f"])
 
         # residual Jacobian from the STM chain and the model's derivatives
@@ -288,7 +321,7 @@ class FamilyNMPC:
             j_chi = min(i, n_chi - 1)
             b, b_s, b_nu = basis(s[j_chi], nus[i])
             l = lqt if i == n_p else lq
-            rows_r.append(ca.mtimes(l, x - ca.mtimes(coef, b)))
+            rows_r.append(ca.mtimes(l, x - ca.mtimes(coef, b) - offset))
             d_s = ca.MX.zeros(6, n_chi)
             d_s[:, j_chi] = -ca.mtimes(coef, b_s)
             d_nu = ca.MX.zeros(6, n_p + 1)
@@ -354,9 +387,10 @@ class FamilyNMPC:
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         obs2 = obs[None] if single else obs
-        if obs2.ndim != 2 or obs2.shape[1] != 19 or not np.all(np.isfinite(obs2)):
+        k = self._obs_size
+        if obs2.ndim != 2 or obs2.shape[1] != k or not np.all(np.isfinite(obs2)):
             raise ValueError(
-                f"observation must be one finite observation (19,) or a batch (n, 19), got "
+                f"observation must be one finite observation ({k},) or a batch (n, {k}), got "
                 f"shape {obs.shape}"
             )
         n = obs2.shape[0]
@@ -394,7 +428,7 @@ class FamilyNMPC:
             c, centre, half = self._coefficients(j)
             self._piece_params[j] = (np.asarray(c, dtype=np.float64).ravel(order="F"), centre, half)
         c, centre, half = self._piece_params[j]
-        self._p[11:] = c
+        self._p[_P_COEF:] = c
         return centre, half
 
     def _act(self, row: _Row, o: np.ndarray):
@@ -417,7 +451,9 @@ class FamilyNMPC:
         j = self._piece_of(chi_target)
         centre, half = self._set_piece(j)
         p = self._p
-        p[:6], p[6], p[7], p[8:11] = x, ts, self._dv_unit, 0.0
+        p[:6], p[6], p[7] = x, ts, self._dv_unit
+        p[8:11] = self._decode_bias(o) if self.use_bias_estimate else 0.0
+        p[11:14] = self._offset(p[8:11])
         guess = self._guess(row, x, ts, chi_obs, nu_obs, j, centre, half)
         n_u, n_chi = self._n_u, self._n_chi
         lb, ub = self._lb, self._ub
@@ -460,6 +496,15 @@ class FamilyNMPC:
         row.piece = j
         row.k += 1
         return dv, info
+
+    def _offset(self, bias: np.ndarray) -> np.ndarray:
+        """The target's displacement (LU): towards the bias's equilibrium, at most bias_offset_km."""
+        if self.bias_offset_km is None:
+            return np.zeros(3)
+        delta = -np.linalg.solve(self._u_lp, bias)
+        limit = self.system.from_km(self.bias_offset_km)
+        size = float(np.linalg.norm(delta))
+        return delta if size <= limit else delta * (limit / size)
 
     def _shift(self, w: np.ndarray) -> np.ndarray:
         """The previous plan moved on one step: impulses, chi and nu shifted; the last impulse

@@ -34,7 +34,7 @@ def _problem(policy, obs):
     chi, nu = policy._chi_nu(obs)
     j = policy._piece_of(chi)
     centre, half = policy._set_piece(j)
-    policy._p[:6], policy._p[6], policy._p[7], policy._p[8:11] = x, ts, policy._dv_unit, 0.0
+    policy._p[:6], policy._p[6], policy._p[7], policy._p[8:14] = x, ts, policy._dv_unit, 0.0
     return policy._guess(_Row(), x, ts, chi, nu, j, centre, half)
 
 
@@ -211,11 +211,37 @@ def test_predict_follows_the_sb3_protocol(halo_env):
         ({"dv_max_mps": -1.0}, "dv_max_mps"),
         ({"tol": 0.0}, "tol"),
         ({"velocity_gate_mps": -1.0}, "velocity_gate_mps"),
+        ({"use_bias_estimate": True}, "estimate_bias=True"),
+        ({"bias_offset_km": 30.0}, "use_bias_estimate"),
     ],
 )
 def test_bad_arguments_fail_at_construction(halo_env, kw, match):
     with pytest.raises(ValueError, match=match):
         FamilyNMPC(halo_env, **kw)
+
+
+def test_bias_estimate_enters_the_prediction_and_the_offset_target():
+    env = gym.make("lunar_gym/L2Halo-v0", revolutions=2, estimate_bias=True,
+                   disturbance="paper_biased")  # fmt: skip
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (22,) and env.observation_space.shape == (22,)
+    assert np.allclose(env.unwrapped.decode_bias(obs), info["bias_estimate"], rtol=1e-6, atol=1e-12)
+    policy = FamilyNMPC(env, use_bias_estimate=True, bias_offset_km=40.0)
+    for _ in range(3):
+        action, _ = policy.predict(obs)
+        obs, _, _, _, info = env.step(action)
+    bias = env.unwrapped.decode_bias(obs)
+    policy.predict(obs)
+    assert np.allclose(policy._p[8:11], bias)
+    # the offset solves U delta = -a (clipped to 40 km) at the libration point
+    off = policy._p[11:14]
+    s = policy.system
+    assert s.to_km(np.linalg.norm(off)) <= 40.0 + 1e-9
+    full = -np.linalg.solve(policy._u_lp, bias)
+    assert np.allclose(off / np.linalg.norm(off), full / np.linalg.norm(full))
+    plain = FamilyNMPC(env)
+    with pytest.raises(ValueError, match="observation"):
+        plain.predict(np.zeros(19, np.float32))  # this env's observations have 22 entries
 
 
 def test_bad_env_and_observations_are_rejected(halo_env):

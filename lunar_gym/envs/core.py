@@ -27,9 +27,13 @@ from lunar_gym.orbits.families import load_family
 from lunar_gym.perturbations import BiasAcceleration, Disturbance, make_disturbance
 from lunar_gym.system import CR3BPSystem
 
-__all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_control_interval", "decode_observation"]
+__all__ = [
+    "EnvConfig", "Simulator", "OBS_SIZE", "decode_bias", "decode_control_interval",
+    "decode_observation",
+]  # fmt: skip
 
-OBS_SIZE = 19
+OBS_SIZE = 19  # entries 19-21 (the bias estimate) are added with estimate_bias=True
+BIAS_SCALE = 1e-3  # LU/TU^2: the paper's disturbance sigma, the scale of the bias entries
 _NO_SUN = np.zeros((0, 4))
 TERMINATION_REASONS = ("", "left_tube", "impact", "left_family_range", "diverged")
 
@@ -118,6 +122,17 @@ def decode_observation(obs, model: FamilyModel, scales: np.ndarray) -> np.ndarra
     out[..., :3] = xl + o[..., 0:3] * scales[0]
     out[..., 3:] = o[..., 3:6] * scales[1]
     return out
+
+
+def decode_bias(obs) -> np.ndarray:
+    """The filter's bias estimate (LU/TU^2), (3,) or (N, 3), from observations of an env made with
+    ``estimate_bias=True`` (entries 19-21)."""
+    o = np.asarray(obs, dtype=np.float64)
+    if o.shape[-1] != OBS_SIZE + 3:
+        raise ValueError(
+            f"observations carry a bias estimate only with estimate_bias=True (22 entries), got {o.shape}"
+        )
+    return o[..., OBS_SIZE:] * BIAS_SCALE
 
 
 def decode_control_interval(obs, nominal_interval: float) -> np.ndarray:
@@ -345,8 +360,17 @@ class Simulator:
         return self._reward.copy(), self._terminated.copy(), self._truncated.copy()
 
     # ------------------------------------------------------------ observations
+    @property
+    def obs_size(self) -> int:
+        """Entries of an observation: 19, or 22 with the bias estimate."""
+        return OBS_SIZE + 3 if self.config.estimate_bias else OBS_SIZE
+
     def observations(self) -> np.ndarray:
-        """(N, OBS_SIZE) float32 observations (see the env manual), as of the last step or reset."""
+        """(N, obs_size) float32 observations (see the env manual), as of the last step or reset."""
+        if self.config.estimate_bias:
+            return np.concatenate([self._obs, self.est[:, 6:9] / BIAS_SCALE], axis=1).astype(
+                np.float32
+            )
         return self._obs.astype(np.float32)
 
     def infos(self, rows) -> dict:

@@ -9,9 +9,9 @@ import numpy as np
 from gymnasium import spaces
 
 from lunar_gym.envs.core import (
-    OBS_SIZE,
     EnvConfig,
     Simulator,
+    decode_bias,
     decode_control_interval,
     decode_observation,
 )
@@ -56,10 +56,12 @@ class FamilyKeepingEnv(gym.Env):
     | 16 | filter velocity sigma (RMS per axis) | ``dv_max_mps`` |
     | 17 | elapsed fraction of the episode, mapped to [-1, 1] | |
     | 18 | control interval Ts of the episode, relative to the nominal one, minus 1 | mean period / ``impulses_per_rev`` |
+    | 19-21 | with ``estimate_bias=True`` only (22 entries): the filter's bias estimate | 1e-3 LU/TU^2 |
 
     :meth:`decode_observation` returns the estimated state (nondimensional) from an observation: a
     model-based policy needs nothing else (the float32 rounding is below 10 m and 0.1 mm/s), and
-    :meth:`decode_control_interval` its Ts (TU; entry 18 varies with the starting member).
+    :meth:`decode_control_interval` its Ts (TU; entry 18 varies with the starting member), and
+    :meth:`decode_bias` the bias estimate (LU/TU^2) with ``estimate_bias=True``.
     The nearest family point is the one in the state-space metric of the Rewards section.
 
     ## Rewards
@@ -158,7 +160,7 @@ class FamilyKeepingEnv(gym.Env):
         self.render_mode = render_mode
         self._sim = Simulator(self.config, 1)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self._sim.obs_size,), np.float32)
         self._renderer = Renderer(self._sim.model, render_mode) if render_mode else None
         self._started = False
 
@@ -179,6 +181,10 @@ class FamilyKeepingEnv(gym.Env):
     def decode_observation(self, obs) -> np.ndarray:
         """The estimated state (6,) (nondimensional) encoded in an observation."""
         return decode_observation(obs, self._sim.model, self._sim.scales)
+
+    def decode_bias(self, obs):
+        """The filter's bias estimate (LU/TU^2) in an observation (``estimate_bias=True`` only)."""
+        return decode_bias(obs)
 
     def decode_control_interval(self, obs):
         """The episode's control interval Ts (TU) encoded in an observation (entry 18)."""

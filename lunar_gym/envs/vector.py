@@ -12,9 +12,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from lunar_gym.envs.core import (
-    OBS_SIZE,
     EnvConfig,
     Simulator,
+    decode_bias,
     decode_control_interval,
     decode_observation,
 )
@@ -49,7 +49,9 @@ class FamilyKeepingVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self._sim = Simulator(self.config, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-        self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
+        self.single_observation_space = spaces.Box(
+            -np.inf, np.inf, (self._sim.obs_size,), np.float32
+        )
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
@@ -65,6 +67,10 @@ class FamilyKeepingVectorEnv(VectorEnv):
     def decode_observation(self, obs) -> np.ndarray:
         """Estimated states (N, 6) from a batch of observations."""
         return decode_observation(obs, self._sim.model, self._sim.scales)
+
+    def decode_bias(self, obs):
+        """The filter's bias estimate (LU/TU^2) in an observation (``estimate_bias=True`` only)."""
+        return decode_bias(obs)
 
     def decode_control_interval(self, obs):
         """The episode's control interval Ts (TU) encoded in an observation (entry 18)."""

@@ -12,6 +12,15 @@ Subcommands
 ``simulate --env ID --controller NAME [--revs N] [--seed S] [--np N --nc N --substeps N]
 [--solver NAME] [--past-nc hold|coast] [--disturbance PRESET] [--plot PNG] [--json FILE]``
     One closed-loop episode of a controller (an NMPC strategy or ``zero``) and its summary.
+``montecarlo --env ID --runs N --revs N [--workers N | --scheduler ADDRESS] --out DIR``
+    One episode per seed; ``DIR/runs.csv`` (written as runs finish; a rerun skips finished seeds),
+    ``DIR/summary.json`` and ``DIR/histograms.png``.
+``sweep --env ID --np 2..10 --nc 1..5 --revs 10 --out DIR``
+    Average |dV| and compute time per impulse over (Np, Nc): ``DIR/sweep.csv``, ``DIR/sweep.png``.
+``compare --env ID --revs N --strategies A,B,... [--seed S] --out DIR``
+    The strategies on the same seed: ``DIR/compare.png`` and ``DIR/compare.csv``, a table printed.
+``nav --env ID --revs N [--seed S] --out DIR``
+    The NMPC with the EKF: ``DIR/nav.png`` (truth and estimate, delta chi, dV, errors and 3 sigma).
 """
 
 from __future__ import annotations
@@ -19,7 +28,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -172,14 +183,8 @@ def make_policy(env, controller: str, **nmpc):
 def _cmd_simulate(args) -> int:
     from lunar_gym.rollout import rollout
 
-    kw = {"revolutions": args.revs}
-    if args.disturbance is not None:
-        kw["disturbance"] = args.disturbance
-    env_id, env = _make_env(args.env, **kw)
-    policy = make_policy(
-        env, args.controller, np_=args.np, nc=args.nc, substeps=args.substeps,
-        solver=args.solver, past_nc=args.past_nc,
-    )  # fmt: skip
+    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    policy = make_policy(env, args.controller, **_nmpc_kwargs(args))
     r = rollout(env, policy, seed=args.seed)
     summary = {
         "env": env_id,
@@ -232,6 +237,163 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _nmpc_kwargs(args) -> dict:
+    return {
+        "np_": args.np, "nc": args.nc, "substeps": args.substeps, "solver": args.solver,
+        "past_nc": args.past_nc,
+    }  # fmt: skip
+
+
+def _env_kwargs(args) -> dict:
+    kw = {"revolutions": args.revs}
+    if args.disturbance is not None:
+        kw["disturbance"] = args.disturbance
+    return kw
+
+
+def _factory(controller: str, **nmpc):
+    import functools
+
+    return functools.partial(make_policy, controller=controller, **nmpc)
+
+
+def _cmd_montecarlo(args) -> int:
+    from lunar_gym.experiments import CampaignConfig, _read_rows, run_campaign
+    from lunar_gym.plotting import plot_campaign
+
+    if args.runs < 1 or args.workers < 1:
+        raise ValueError(f"--runs and --workers must be >= 1, got {args.runs} and {args.workers}")
+    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    factory = _factory(args.controller, **_nmpc_kwargs(args))
+    factory(env)  # fails fast on bad settings; builds and caches the solver once for the workers
+    config = CampaignConfig(env_id, factory, _env_kwargs(args), args.converge_km, args.controller)
+    summary = run_campaign(config, args.runs, args.out, seed0=args.seed, workers=args.workers,
+                           scheduler=args.scheduler)  # fmt: skip
+    rows = [r for r in _read_rows(Path(args.out) / "runs.csv")
+            if args.seed <= r["seed"] < args.seed + args.runs]  # fmt: skip
+    plot_campaign(rows, summary, Path(args.out) / "histograms.png")
+    print(f"{env_id}, {args.controller}: {summary['runs']} runs x {args.revs:g} revolutions "
+          f"in {summary['wall_s']:.0f} s")  # fmt: skip
+    print(f"  success rate            {100 * summary['success_rate']:.1f}%")
+    print(f"  dV total median / p95   {summary['dv_total_mps_median']:.3f} / "
+          f"{summary['dv_total_mps_p95']:.3f} m/s")  # fmt: skip
+    print(f"  convergence median      {summary['convergence_days_median']:.2f} days "
+          f"(below {args.converge_km:g} km for good)")  # fmt: skip
+    print(f"  solve median            {summary['solve_ms_median']:.3f} ms per impulse")
+    print(f"  results                 {args.out}/runs.csv, summary.json, histograms.png")
+    return 0
+
+
+def _ranges(text: str, name: str) -> list[int]:
+    """'2..10' or '2,4,6' -> integers >= 1."""
+    try:
+        if ".." in text:
+            lo, hi = (int(v) for v in text.split(".."))
+            values = list(range(lo, hi + 1))
+        else:
+            values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"{name} must look like 2..10 or 2,4,6, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise ValueError(f"{name} must be a non-empty range of integers >= 1, got {text!r}")
+    return values
+
+
+def _cmd_sweep(args) -> int:
+    import csv
+
+    from lunar_gym.experiments import sweep
+    from lunar_gym.plotting import plot_sweep
+
+    nps, ncs = _ranges(args.np, "--np"), _ranges(args.nc, "--nc")
+    if min(ncs) > max(nps):
+        raise ValueError(f"no (Np, Nc) with Nc <= Np in --np {args.np} --nc {args.nc}")
+    env_id, _ = _make_env(args.env)
+
+    def factory_for(n_p, n_c):
+        return _factory(args.controller, np_=n_p, nc=n_c, substeps=args.substeps,
+                        solver=args.solver, past_nc=args.past_nc)  # fmt: skip
+
+    kw = _env_kwargs(args)
+    rows = sweep(
+        env_id, factory_for, nps, ncs, kw.pop("revolutions"), seed=args.seed, env_kwargs=kw
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "sweep.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    plot_sweep(rows, env_id, out / "sweep.png")
+    print(f"{env_id}: {len(rows)} (Np, Nc) pairs, {args.revs:g} revolutions each")
+    print(f"{'Np':>3} {'Nc':>3} {'|dV| per impulse m/s':>21} {'compute ms':>11} {'in tube':>8}")
+    for r in rows:
+        print(f"{r['np']:3d} {r['nc']:3d} {r['dv_per_impulse_mps']:21.4f} "
+              f"{r['solve_ms_mean']:11.3f} {str(r['success']):>8}")  # fmt: skip
+    best = min(
+        (r for r in rows if r["success"]), key=lambda r: r["dv_per_impulse_mps"], default=None
+    )
+    if best is not None:
+        print(f"least dV in the tube: Np {best['np']}, Nc {best['nc']}")
+    print(f"results: {out}/sweep.csv, sweep.png")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    import csv
+
+    from lunar_gym.plotting import plot_episode
+    from lunar_gym.rollout import rollout
+
+    strategies = [v for v in args.strategies.split(",") if v]
+    bad = [v for v in strategies if v not in CONTROLLERS]
+    if bad or not strategies:
+        raise ValueError(f"unknown strategies {bad}; choose from {', '.join(CONTROLLERS)}")
+    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    policies = {st: make_policy(env, st, **_nmpc_kwargs(args)) for st in strategies}  # fail fast
+    runs = {st: rollout(env, pol, seed=args.seed) for st, pol in policies.items()}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    keys = ["dv_total_mps", "dv_per_rev_mps", "distance_mean_km", "distance_max_km", "chi_drift",
+            "solve_ms_median", "solve_ms_p95", "revolutions", "success"]  # fmt: skip
+    with (out / "compare.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["strategy", *keys])
+        for st, r in runs.items():
+            w.writerow([st, *(r.summary[k] for k in keys)])
+    plot_episode(runs, env.unwrapped.model, out / "compare.png",
+                 title=f"{env_id}: {args.revs:g} revolutions, seed {args.seed}")  # fmt: skip
+    print(f"{env_id}, seed {args.seed}, {args.revs:g} revolutions (same seed for every strategy)")
+    print(f"{'strategy':21} {'dV m/s':>8} {'per rev':>8} {'mean km':>8} {'max km':>8} "
+          f"{'chi drift km':>12} {'solve ms':>9} {'in tube':>8}")  # fmt: skip
+    for st, r in runs.items():
+        m = r.summary
+        print(f"{st:21} {m['dv_total_mps']:8.2f} {m['dv_per_rev_mps']:8.3f} "
+              f"{m['distance_mean_km']:8.1f} {m['distance_max_km']:8.1f} {m['chi_drift']:12.0f} "
+              f"{m['solve_ms_median']:9.3f} {str(m['success']):>8}")  # fmt: skip
+    print(f"results: {out}/compare.csv, compare.png")
+    return 0
+
+
+def _cmd_nav(args) -> int:
+    from lunar_gym.plotting import plot_navigation
+    from lunar_gym.rollout import rollout
+
+    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    r = rollout(env, make_policy(env, args.controller, **_nmpc_kwargs(args)), seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot_navigation(r, env.unwrapped.model, out / "nav.png",
+                    title=f"{env_id}, {args.controller} with the EKF, seed {args.seed}")  # fmt: skip
+    (out / "nav.json").write_text(json.dumps(r.summary, indent=1))
+    m = r.summary
+    print(f"{env_id}, {args.controller} with the EKF: in the tube {m['success']}, "
+          f"dV {m['dv_total_mps']:.2f} m/s, estimation error RMS {m['est_position_rms_km']:.2f} km "
+          f"and {m['est_velocity_rms_mps']:.4f} m/s")  # fmt: skip
+    print(f"results: {out}/nav.png, nav.json")
+    return 0
+
+
 def _positive_float(text: str) -> float:
     v = float(text)
     if not (np.isfinite(v) and v > 0):
@@ -276,20 +438,58 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--json", action="store_true", help="print JSON (one object per member)")
     o.set_defaults(func=_cmd_orbit)
 
+    def common(sp, horizons=True):
+        sp.add_argument("--env", default="lunar_gym/L2Halo-v0", help="registered env id")
+        sp.add_argument("--revs", type=_positive_float, default=10.0, help="revolutions (10)")
+        sp.add_argument("--seed", type=int, default=0, help="seed (the first, for campaigns)")
+        sp.add_argument("--disturbance", default=None, help="paper, paper_biased, srp, sun, none")
+        if horizons:
+            sp.add_argument("--np", type=int, default=None, help="prediction horizon (by family)")
+            sp.add_argument("--nc", type=int, default=None, help="control horizon (by family)")
+        sp.add_argument("--substeps", type=int, default=None, help="NMPC RK4 substeps N_T")
+        sp.add_argument("--solver", default=None, help="gauss_newton (default) or ipopt")
+        sp.add_argument("--past-nc", default=None, help="hold (default) or coast")
+
     sm = sub.add_parser("simulate", help="one closed-loop episode of a controller")
-    sm.add_argument("--env", default="lunar_gym/L2Halo-v0", help="registered env id")
+    common(sm)
     sm.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS)
-    sm.add_argument("--revs", type=_positive_float, default=10.0, help="revolutions (10)")
-    sm.add_argument("--seed", type=int, default=0)
-    sm.add_argument("--np", type=int, default=None, help="prediction horizon (default by family)")
-    sm.add_argument("--nc", type=int, default=None, help="control horizon (default by family)")
-    sm.add_argument("--substeps", type=int, default=None, help="NMPC RK4 substeps N_T (10)")
-    sm.add_argument("--solver", default=None, help="gauss_newton (default) or ipopt")
-    sm.add_argument("--past-nc", default=None, help="hold (default) or coast")
-    sm.add_argument("--disturbance", default=None, help="paper, paper_biased, srp, sun, none")
     sm.add_argument("--plot", default=None, help="write a figure (PNG)")
     sm.add_argument("--json", default=None, help="write the summary as JSON")
     sm.set_defaults(func=_cmd_simulate)
+
+    mc = sub.add_parser("montecarlo", help="one episode per seed, on processes or a Dask cluster")
+    common(mc)
+    mc.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS)
+    mc.add_argument("--runs", type=int, default=500)
+    g = mc.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local processes")
+    g.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
+    mc.add_argument("--converge-km", type=_positive_float, default=20.0,
+                    help="convergence: the distance stays below this for good (20 km)")  # fmt: skip
+    mc.add_argument("--out", required=True, help="output folder (a rerun resumes it)")
+    mc.set_defaults(func=_cmd_montecarlo)
+
+    sw = sub.add_parser("sweep", help="dV and compute time over prediction and control horizons")
+    common(sw, horizons=False)
+    sw.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS[:-1])
+    sw.add_argument("--np", default="2..10", help="prediction horizons, 2..10 or 2,4,6")
+    sw.add_argument("--nc", default="1..5", help="control horizons, 1..5 or 1,2")
+    sw.add_argument("--out", required=True, help="output folder")
+    sw.set_defaults(func=_cmd_sweep)
+
+    cp = sub.add_parser("compare", help="the strategies on the same seed and disturbance")
+    common(cp)
+    cp.add_argument(
+        "--strategies", default="fixed_chi,variable_chi,fixed_orbit,reference_trajectory"
+    )
+    cp.add_argument("--out", required=True, help="output folder")
+    cp.set_defaults(func=_cmd_compare)
+
+    nv = sub.add_parser("nav", help="the NMPC with the EKF: estimation errors and 3-sigma bounds")
+    common(nv)
+    nv.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS[:-1])
+    nv.add_argument("--out", required=True, help="output folder")
+    nv.set_defaults(func=_cmd_nav)
     return p
 
 

@@ -9,7 +9,10 @@ import numpy as np
 
 from lunar_gym import dynamics
 
-__all__ = ["family_orbits_km", "plot_episode", "trajectory_km"]
+__all__ = [
+    "family_orbits_km", "plot_campaign", "plot_episode", "plot_navigation", "plot_sweep",
+    "trajectory_km",
+]  # fmt: skip
 
 
 def family_orbits_km(model, n_members: int = 7, points: int = 300) -> list[np.ndarray]:
@@ -96,6 +99,112 @@ def plot_episode(runs: dict, model, path, title: str = "") -> None:
     ax_dv.legend(fontsize=8, loc="upper left")
     for ax in (ax_dv, ax_d):
         ax.grid(alpha=0.3)
+    fig.suptitle(title or model.name, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_campaign(rows: list[dict], summary: dict, path) -> None:
+    """Histograms of a Monte Carlo campaign: convergence time, total dV, compute per impulse."""
+    fig = _figure(12, 3.8)
+    ok = [r for r in rows if r["success"]]
+    conv = [r["convergence_days"] for r in ok if np.isfinite(r["convergence_days"])]
+    panels = (
+        (conv, f"convergence time (days; below {summary['convergence_km']:g} km after)"),
+        ([r["dv_total_mps"] for r in ok], "total dV (m/s)"),
+        ([r["solve_ms_median"] for r in rows], "compute per impulse, median of the run (ms)"),
+    )
+    for k, (values, label) in enumerate(panels):
+        ax = fig.add_subplot(1, 3, k + 1)
+        if values:
+            ax.hist(values, bins=30, color=f"C{k}", alpha=0.85)
+        ax.set_xlabel(label, fontsize=9)
+        ax.set_ylabel("runs")
+        ax.grid(alpha=0.3)
+    fig.suptitle(
+        f"{summary['env']}: {summary['runs']} runs x {summary['revolutions']:g} revolutions, "
+        f"success {100 * summary['success_rate']:.1f}%",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_sweep(rows: list[dict], env_id: str, path) -> None:
+    """The paper's horizon-sweep figure: contours of the average |dV| per impulse and of the
+    compute time per impulse over (Np, Nc), Nc <= Np."""
+    nps = sorted({r["np"] for r in rows})
+    ncs = sorted({r["nc"] for r in rows})
+    fig = _figure(11, 4.2)
+    for k, (key, label) in enumerate(
+        (("dv_per_impulse_mps", "average |dV| per impulse (m/s)"),
+         ("solve_ms_mean", "average compute time per impulse (ms)"))
+    ):  # fmt: skip
+        grid = np.full((len(ncs), len(nps)), np.nan)
+        for r in rows:
+            grid[ncs.index(r["nc"]), nps.index(r["np"])] = r[key]
+        ax = fig.add_subplot(1, 2, k + 1)
+        if len(nps) > 1 and len(ncs) > 1:
+            cs = ax.contourf(nps, ncs, np.ma.masked_invalid(grid), levels=12, cmap="viridis")
+        else:
+            cs = ax.pcolormesh(nps, ncs, np.ma.masked_invalid(grid), cmap="viridis", shading="auto")
+        fig.colorbar(cs, ax=ax, label=label)
+        ax.set_xlabel("prediction horizon Np")
+        ax.set_ylabel("control horizon Nc")
+        ax.set_xticks(nps)
+        ax.set_yticks(ncs)
+    fig.suptitle(f"{env_id}: horizon sweep (Nc <= Np)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_navigation(r, model, path, title: str = "") -> None:
+    """The NMPC+EKF case: true and estimated trajectory, delta-chi, dV and the estimation error
+    over time with its 3-sigma envelope."""
+    s = model.system
+    fig = _figure(12, 8)
+    t = r.time_days
+    truth = s.to_km(r.truth[:, :3])
+    est = s.to_km(r.estimate[:, :3])
+    ax = fig.add_subplot(2, 3, 1)
+    for orbit in family_orbits_km(model, 5):
+        ax.plot(orbit[:, 0], orbit[:, 2], color="0.8", lw=0.6)
+    ax.plot(truth[:, 0], truth[:, 2], "C0", lw=0.9, label="truth")
+    ax.plot(est[:, 0], est[:, 2], "C1.", ms=2, label="estimate")
+    ax.set_xlabel("x (km)")
+    ax.set_ylabel("z (km)")
+    ax.ticklabel_format(style="sci", scilimits=(-3, 4))
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(2, 3, 2)
+    chi = r.chi - r.chi[0]
+    ax.plot(t, s.to_km(chi) if model.chi_is_distance else chi, "C2")
+    ax.set_xlabel("time (days)")
+    ax.set_ylabel("delta chi (km)" if model.chi_is_distance else "delta chi")
+    ax = fig.add_subplot(2, 3, 3)
+    ax.stem(t[1:], r.dv_mps * 1e3, markerfmt=" ", basefmt=" ")
+    ax.set_xlabel("time (days)")
+    ax.set_ylabel("impulse |dV| (mm/s)")
+    err = r.estimate - r.truth
+    for k, (sl, unit, conv, name) in enumerate(
+        ((slice(0, 3), "km", s.to_km, "position"), (slice(3, 6), "m/s", s.to_mps, "velocity"))
+    ):
+        ax = fig.add_subplot(2, 3, 4 + k)
+        for j, axis in enumerate("xyz"):
+            col = sl.start + j
+            ax.plot(t, conv(err[:, col]), color=f"C{j}", lw=0.8, label=f"{axis} error")
+            ax.plot(t, 3 * conv(r.sigma[:, col]), color=f"C{j}", lw=0.6, ls="--")
+            ax.plot(t, -3 * conv(r.sigma[:, col]), color=f"C{j}", lw=0.6, ls="--")
+        lim = 3 * float(np.percentile(conv(r.sigma[1:, sl]), 99)) * 1.5
+        ax.set_ylim(-lim, lim)
+        ax.set_xlabel("time (days)")
+        ax.set_ylabel(f"{name} error ({unit}); dashed: 3 sigma")
+        ax.legend(fontsize=7, loc="upper right")
+    ax = fig.add_subplot(2, 3, 6)
+    ax.plot(t, r.distance_km, "C3", lw=0.8)
+    ax.set_xlabel("time (days)")
+    ax.set_ylabel("distance to the family (km)")
+    for a in fig.axes:
+        a.grid(alpha=0.3)
     fig.suptitle(title or model.name, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)

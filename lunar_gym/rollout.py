@@ -26,6 +26,8 @@ class Rollout:
     time_days : (n + 1,)
     truth, estimate : (n + 1, 6)
         Nondimensional states.
+    sigma : (n + 1, 6)
+        The filter's standard deviations (square roots of the covariance's diagonal).
     dv_mps : (n,)
         Impulse magnitude applied at each step.
     impulses_mps : (n, 3)
@@ -48,6 +50,7 @@ class Rollout:
     time_days: np.ndarray
     truth: np.ndarray
     estimate: np.ndarray
+    sigma: np.ndarray
     dv_mps: np.ndarray
     impulses_mps: np.ndarray
     control_interval: float
@@ -68,9 +71,8 @@ def rollout(env, policy, seed: int | None = None, options: dict | None = None) -
     system, model = base.system, base.model
     obs, info = env.reset(seed=seed, options=options)
     policy.reset()
-    rec = {
-        k: [info[k]] for k in ("time_days", "true_state", "estimate", "chi", "nu", "distance_km")
-    }
+    keys = ("time_days", "true_state", "estimate", "covariance", "chi", "nu", "distance_km")
+    rec = {k: [info[k]] for k in keys}
     dv, impulses, solve = [], [], []
     dv_max = float(base.config.dv_max_mps)
     failures = 0
@@ -95,6 +97,7 @@ def rollout(env, policy, seed: int | None = None, options: dict | None = None) -
         time_days=np.asarray(rec["time_days"], dtype=np.float64),
         truth=np.asarray(rec["true_state"]),
         estimate=np.asarray(rec["estimate"]),
+        sigma=np.sqrt(np.maximum(np.diagonal(np.asarray(rec["covariance"]), axis1=1, axis2=2), 0)),
         dv_mps=np.asarray(dv, dtype=np.float64),
         impulses_mps=np.asarray(impulses).reshape(-1, 3),
         control_interval=float(base.control_interval),

@@ -1,0 +1,301 @@
+"""The paper's studies as functions: Monte Carlo campaigns, horizon sweeps, strategy comparisons.
+
+Every study runs policies through the env (DESIGN.md: the env is the simulator) with
+:func:`lunar_gym.rollout.rollout`. A policy is built in the process that runs it by a *policy
+factory*: a picklable callable ``factory(env) -> policy`` (the command line passes
+``functools.partial(lunar_gym.cli.make_policy, controller=..., ...)``), so this module never imports
+the controllers and a campaign can run on other processes or machines.
+
+Monte Carlo campaigns
+---------------------
+One episode per seed (``seed0 + i``), each from its own random initial state. Runs go to a local
+process pool (``workers``) or to a ``dask.distributed`` scheduler (``scheduler``, the ``dask``
+extra); each finished run is appended to ``OUT/runs.csv`` at once (flushed and synced), so a crashed
+or killed campaign loses no finished run, and a rerun with the same ``OUT`` skips the seeds already
+there. ``OUT/summary.json`` is written at the end. Results depend on the seed only: the same
+campaign on a process pool, on Dask or serially gives the same rows (but for the timings).
+
+Convergence time: the time (days) after which the distance to the family stays below
+``converge_km`` for the rest of the episode (0 if it always was; NaN if the episode ended early or
+never settled).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import statistics
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lunar_gym.rollout import Rollout, rollout
+
+__all__ = [
+    "CampaignConfig",
+    "RUN_COLUMNS",
+    "convergence_days",
+    "run_campaign",
+    "run_one",
+    "sweep",
+]
+
+log = logging.getLogger(__name__)
+
+RUN_COLUMNS = (
+    "seed", "success", "termination", "steps", "revolutions", "dv_total_mps", "dv_per_rev_mps",
+    "distance_mean_km", "distance_max_km", "chi_drift", "convergence_days", "solve_ms_median",
+    "solve_ms_p95", "solver_failures", "est_position_rms_km", "est_velocity_rms_mps",
+)  # fmt: skip
+TIMING_COLUMNS = ("solve_ms_median", "solve_ms_p95")
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """What every run of a campaign shares: the env and its arguments, the policy factory."""
+
+    env_id: str
+    policy_factory: Callable
+    env_kwargs: dict = field(default_factory=dict)
+    converge_km: float = 20.0
+    label: str = ""
+
+    def key(self) -> str:
+        return json.dumps(
+            {"env": self.env_id, "kwargs": self.env_kwargs, "label": self.label}, sort_keys=True
+        )
+
+
+def convergence_days(r: Rollout, threshold_km: float) -> float:
+    """Time after which the distance stays below ``threshold_km`` (see the module docstring)."""
+    if not r.success:
+        return math.nan
+    above = np.flatnonzero(r.distance_km >= threshold_km)
+    if above.size == 0:
+        return 0.0
+    last = above[-1]
+    if last == r.distance_km.size - 1:
+        return math.nan
+    return float(r.time_days[last + 1])
+
+
+_CACHE: dict = {}  # per process: (env, policy) by campaign key
+
+
+def run_one(seed: int, config: CampaignConfig) -> dict:
+    """One episode of the campaign (in whatever process runs it): the row of ``runs.csv``."""
+    import gymnasium as gym
+
+    import lunar_gym.envs  # noqa: F401  (registers the ids in a fresh worker)
+
+    key = config.key()
+    if key not in _CACHE:
+        env = gym.make(config.env_id, **config.env_kwargs)
+        _CACHE[key] = (env, config.policy_factory(env))
+    env, policy = _CACHE[key]
+    r = rollout(env, policy, seed=int(seed))
+    row = {"seed": int(seed), **{k: r.summary[k] for k in RUN_COLUMNS if k in r.summary}}
+    row["convergence_days"] = convergence_days(r, config.converge_km)
+    return {k: row[k] for k in RUN_COLUMNS}
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for row in rows:
+        if set(row) != set(RUN_COLUMNS) or any(v is None for v in row.values()):
+            continue  # a line cut by a crash: that run is redone
+        out.append(_parse(row))
+    return out
+
+
+def _parse(row: dict) -> dict:
+    out = {}
+    for k, v in row.items():
+        if k in ("seed", "steps", "solver_failures"):
+            out[k] = int(v)
+        elif k == "success":
+            out[k] = v == "True"
+        elif k == "termination":
+            out[k] = v
+        else:
+            out[k] = float(v)
+    return out
+
+
+class _RunsFile:
+    """``runs.csv``, appended row by row and synced, with the header written once."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        new = not path.exists() or path.stat().st_size == 0
+        if not new:  # drop a partial last line left by a crash
+            text = path.read_text()
+            if not text.endswith("\n"):
+                path.write_text(text[: text.rfind("\n") + 1])
+        self._f = path.open("a", newline="")
+        self._w = csv.DictWriter(self._f, fieldnames=RUN_COLUMNS)
+        if new:
+            self._w.writeheader()
+            self._sync()
+
+    def _sync(self):
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def add(self, row: dict):
+        self._w.writerow(row)
+        self._sync()
+
+    def close(self):
+        self._f.close()
+
+
+def _check_scheduler(address: str, timeout_s: float):
+    try:
+        from dask.distributed import Client
+    except ImportError as exc:  # pragma: no cover - the dask extra is part of the test extra
+        raise RuntimeError(
+            "--scheduler needs the dask extra: pip install 'lunar-gym[dask]'"
+        ) from exc
+    try:
+        return Client(address, timeout=f"{timeout_s}s")
+    except (OSError, TimeoutError) as exc:
+        raise ValueError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
+
+
+def run_campaign(
+    config: CampaignConfig,
+    runs: int,
+    out: str | os.PathLike,
+    seed0: int = 0,
+    workers: int = 1,
+    scheduler=None,
+    progress: bool | None = None,
+) -> dict:
+    """Run (or finish) a campaign of ``runs`` episodes into the folder ``out``; returns the summary.
+
+    ``scheduler``: a ``dask.distributed`` address (str) or ``Client``; otherwise ``workers``
+    processes (1: in this process).
+    """
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    client = _check_scheduler(scheduler, 5.0) if isinstance(scheduler, str) else scheduler
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "runs.csv"
+    done = {r["seed"]: r for r in _read_rows(path)}
+    seeds = [seed0 + i for i in range(runs)]
+    todo = [s for s in seeds if s not in done]
+    log.info("%d of %d runs already in %s; %d to go", runs - len(todo), runs, path, len(todo))
+    sink = _RunsFile(path)
+    t0 = time.perf_counter()
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=runs, initial=runs - len(todo), unit="run", desc=config.env_id,
+               disable=(not _isatty()) if progress is None else not progress)  # fmt: skip
+    try:
+        for row in _execute(config, todo, workers, client):
+            done[row["seed"]] = row
+            sink.add(row)
+            bar.update(1)
+    finally:
+        sink.close()
+        bar.close()
+        if client is not None and client is not scheduler:
+            client.close()
+    rows = [done[s] for s in seeds]
+    summary = summarize_campaign(config, rows, time.perf_counter() - t0)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _isatty() -> bool:
+    import sys
+
+    return sys.stderr.isatty()
+
+
+def _execute(config, seeds, workers, scheduler):
+    """Yield rows as runs finish."""
+    if not seeds:
+        return
+    if scheduler is not None:  # a dask.distributed Client
+        from dask.distributed import as_completed as dask_completed
+
+        futures = scheduler.map(run_one, seeds, config=config, pure=False)
+        for fut in dask_completed(futures):
+            yield fut.result()
+        return
+    if workers == 1:
+        for s in seeds:
+            yield run_one(s, config)
+        return
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(run_one, s, config) for s in seeds]
+        for fut in as_completed(futures):
+            yield fut.result()
+
+
+def summarize_campaign(config: CampaignConfig, rows: list[dict], wall_s: float) -> dict:
+    """The campaign's figures (see ``lunar-gym montecarlo``)."""
+    ok = [r for r in rows if r["success"]]
+    dv = [r["dv_total_mps"] for r in ok]
+    conv = [r["convergence_days"] for r in ok if math.isfinite(r["convergence_days"])]
+    solve = [r["solve_ms_median"] for r in rows]
+
+    def pct(v, q):
+        return float(np.percentile(v, q)) if v else math.nan
+
+    return {
+        "env": config.env_id,
+        "label": config.label,
+        "env_kwargs": config.env_kwargs,
+        "runs": len(rows),
+        "revolutions": float(statistics.median(r["revolutions"] for r in rows)),
+        "success_rate": len(ok) / len(rows),
+        "dv_total_mps_median": pct(dv, 50),
+        "dv_total_mps_p95": pct(dv, 95),
+        "convergence_km": config.converge_km,
+        "convergence_days_median": pct(conv, 50),
+        "converged_runs": len(conv),
+        "solve_ms_median": pct(solve, 50),
+        "solver_failures": int(sum(r["solver_failures"] for r in rows)),
+        "wall_s": wall_s,
+    }
+
+
+def sweep(env_id: str, factory_for: Callable, nps, ncs, revolutions: float, seed: int = 0,
+          env_kwargs: dict | None = None) -> list[dict]:  # fmt: skip
+    """One episode per (Np, Nc) with Nc <= Np: the average |dV| per impulse (m/s) and the average
+    compute time per impulse (ms). ``factory_for(np_, nc)`` gives the policy factory."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, revolutions=revolutions, **(env_kwargs or {}))
+    rows = []
+    for n_p in nps:
+        for n_c in ncs:
+            if n_c > n_p:
+                continue
+            r = rollout(env, factory_for(n_p, n_c)(env), seed=seed)
+            rows.append({
+                "np": n_p, "nc": n_c, "dv_per_impulse_mps": float(np.mean(r.dv_mps)),
+                "solve_ms_mean": float(np.mean(r.solve_ms)), "success": r.success,
+                "dv_total_mps": r.summary["dv_total_mps"], "steps": r.summary["steps"],
+            })  # fmt: skip
+            log.info("Np %d Nc %d: %s", n_p, n_c, rows[-1])
+    return rows

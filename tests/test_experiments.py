@@ -1,0 +1,112 @@
+"""Campaigns (process pool, Dask, resume), sweeps, comparisons and the navigation study."""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+
+import pytest
+
+import lunar_gym  # noqa: F401
+from lunar_gym.cli import main, make_policy
+from lunar_gym.experiments import (
+    RUN_COLUMNS,
+    TIMING_COLUMNS,
+    CampaignConfig,
+    _read_rows,
+    run_campaign,
+)
+
+CONFIG = CampaignConfig(
+    "lunar_gym/L2Halo-v0",
+    functools.partial(make_policy, controller="fixed_chi"),
+    {"revolutions": 1.0},
+    label="fixed_chi",
+)
+
+
+def _untimed(rows):
+    return sorted(
+        (tuple(r[k] for k in RUN_COLUMNS if k not in TIMING_COLUMNS) for r in rows),
+        key=lambda t: t[0],
+    )
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    summary = run_campaign(CONFIG, 4, out, workers=1, progress=False)
+    return out, summary
+
+
+def test_campaign_files_and_summary(serial):
+    out, summary = serial
+    rows = _read_rows(out / "runs.csv")
+    assert [r["seed"] for r in rows] == [0, 1, 2, 3]
+    assert json.loads((out / "summary.json").read_text()) == summary
+    for key in ("env", "runs", "revolutions", "success_rate", "dv_total_mps_median",
+                "dv_total_mps_p95", "convergence_days_median", "solve_ms_median", "wall_s"):  # fmt: skip
+        assert key in summary
+    assert summary["runs"] == 4 and summary["success_rate"] == 1.0
+
+
+def test_process_pool_and_dask_give_the_serial_results(serial, tmp_path):
+    out, _ = serial
+    want = _untimed(_read_rows(out / "runs.csv"))
+    run_campaign(CONFIG, 4, tmp_path / "pool", workers=2, progress=False)
+    assert _untimed(_read_rows(tmp_path / "pool" / "runs.csv")) == want
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:  # fmt: skip
+        run_campaign(CONFIG, 4, tmp_path / "dask", scheduler=cluster.scheduler_address,
+                     progress=False)  # fmt: skip
+    assert _untimed(_read_rows(tmp_path / "dask" / "runs.csv")) == want
+
+
+def test_a_rerun_skips_finished_seeds_and_redoes_a_cut_line(serial, tmp_path):
+    out, _ = serial
+    src = (out / "runs.csv").read_text().splitlines(keepends=True)
+    path = tmp_path / "runs.csv"
+    path.write_text("".join(src[:3]) + src[3][:25])  # two runs, then a line cut by a crash
+    run_campaign(CONFIG, 4, tmp_path, workers=1, progress=False)
+    with path.open() as f:
+        seeds = [int(r["seed"]) for r in csv.DictReader(f)]
+    assert sorted(seeds) == [0, 1, 2, 3] and seeds[:2] == [0, 1]  # 2 and 3 run again, once each
+    assert _untimed(_read_rows(path)) == _untimed(_read_rows(out / "runs.csv"))
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["montecarlo", "--env", "Nowhere-v0", "--out", "x"], "unknown env"),
+        (["montecarlo", "--runs", "0", "--out", "x"], "--runs"),
+        (["montecarlo", "--np", "2", "--nc", "3", "--out", "x"], "nc"),
+        (["montecarlo", "--scheduler", "tcp://127.0.0.1:9", "--runs", "1", "--out", "x"],
+         "cannot reach the Dask scheduler"),
+        (["sweep", "--np", "2..x", "--out", "x"], "--np"),
+        (["sweep", "--np", "1..2", "--nc", "3..4", "--out", "x"], "Nc <= Np"),
+        (["compare", "--strategies", "fixed_chi,pid", "--out", "x"], "unknown strategies"),
+    ],
+)  # fmt: skip
+def test_bad_study_arguments_fail_fast(argv, match, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "x" / "runs.csv").exists()
+
+
+def test_sweep_compare_and_nav_write_their_figures(tmp_path, capsys):
+    assert main(["sweep", "--np", "2..3", "--nc", "1..2", "--revs", "0.5", "--out",
+                 str(tmp_path / "sw")]) == 0  # fmt: skip
+    with (tmp_path / "sw" / "sweep.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["np"], r["nc"]) for r in rows] == [("2", "1"), ("2", "2"), ("3", "1"), ("3", "2")]
+    assert (tmp_path / "sw" / "sweep.png").stat().st_size > 10_000
+    assert main(["compare", "--revs", "1", "--strategies", "fixed_chi,reference_trajectory",
+                 "--out", str(tmp_path / "cp")]) == 0  # fmt: skip
+    with (tmp_path / "cp" / "compare.csv").open() as f:
+        assert [r["strategy"] for r in csv.DictReader(f)] == ["fixed_chi", "reference_trajectory"]
+    assert main(["nav", "--revs", "1", "--out", str(tmp_path / "nv")]) == 0
+    assert (tmp_path / "nv" / "nav.png").stat().st_size > 10_000
+    assert "estimation error RMS" in capsys.readouterr().out

@@ -44,7 +44,16 @@ class CompiledFunction:
         self._fn.restype = ctypes.c_int
         sizes = [_INT() for _ in range(4)]
         getattr(lib, f"{name}_work")(*(ctypes.byref(v) for v in sizes))
-        n_arg, n_res, n_iw, n_w = (v.value for v in sizes)
+        # the larger of the generated code's own sizes and CasADi's: with long folds (e.g. 50 RK4
+        # substeps) the generated ``_work`` has been seen to report less than the code writes
+        n_arg, n_res, n_iw, n_w = (
+            max(v.value, int(c))
+            for v, c in zip(
+                sizes,
+                (function.sz_arg(), function.sz_res(), function.sz_iw(), function.sz_w()),
+                strict=True,
+            )
+        )
         for i in range(function.n_in()):
             if not function.sparsity_in(i).is_dense():
                 raise ValueError(f"{name}: input {i} must be dense")

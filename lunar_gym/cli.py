@@ -278,7 +278,7 @@ def _cmd_montecarlo(args) -> int:
     print(f"  dV total median / p95   {summary['dv_total_mps_median']:.3f} / "
           f"{summary['dv_total_mps_p95']:.3f} m/s")  # fmt: skip
     print(f"  convergence median      {summary['convergence_days_median']:.2f} days "
-          f"(below {args.converge_km:g} km for good)")  # fmt: skip
+          f"(one-revolution mean below {args.converge_km:g} km for good)")  # fmt: skip
     print(f"  solve median            {summary['solve_ms_median']:.3f} ms per impulse")
     print(f"  results                 {args.out}/runs.csv, summary.json, histograms.png")
     return 0
@@ -465,7 +465,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local processes")
     g.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
     mc.add_argument("--converge-km", type=_positive_float, default=20.0,
-                    help="convergence: the distance stays below this for good (20 km)")  # fmt: skip
+                    help="convergence: the distance averaged over a revolution stays below this "
+                         "for good (20 km)")  # fmt: skip
     mc.add_argument("--out", required=True, help="output folder (a rerun resumes it)")
     mc.set_defaults(func=_cmd_montecarlo)
 

@@ -15,9 +15,10 @@ or killed campaign loses no finished run, and a rerun with the same ``OUT`` skip
 there. ``OUT/summary.json`` is written at the end. Results depend on the seed only: the same
 campaign on a process pool, on Dask or serially gives the same rows (but for the timings).
 
-Convergence time: the time (days) after which the distance to the family stays below
-``converge_km`` for the rest of the episode (0 if it always was; NaN if the episode ended early or
-never settled).
+Convergence time: the time (days) after which the distance to the family, averaged over the
+following revolution, stays below ``converge_km`` for the rest of the episode (0 if it always was;
+NaN if the episode ended early or never settled). The average keeps single noisy samples (the
+disturbance kicks the distance by several km per interval) from deciding it.
 """
 
 from __future__ import annotations
@@ -74,16 +75,20 @@ class CampaignConfig:
 
 
 def convergence_days(r: Rollout, threshold_km: float) -> float:
-    """Time after which the distance stays below ``threshold_km`` (see the module docstring)."""
+    """Time after which the distance, averaged over the next revolution, stays below
+    ``threshold_km`` (see the module docstring); windows run to the end of the episode."""
     if not r.success:
         return math.nan
-    above = np.flatnonzero(r.distance_km >= threshold_km)
+    d = r.distance_km
+    w = min(r.impulses_per_rev, d.size)
+    c = np.concatenate([[0.0], np.cumsum(d)])
+    mean = (c[w:] - c[:-w]) / w  # mean over samples i .. i + w - 1, for i = 0 .. n - w
+    above = np.flatnonzero(mean >= threshold_km)
     if above.size == 0:
         return 0.0
-    last = above[-1]
-    if last == r.distance_km.size - 1:
+    if above[-1] == mean.size - 1:
         return math.nan
-    return float(r.time_days[last + 1])
+    return float(r.time_days[above[-1] + 1])
 
 
 _CACHE: dict = {}  # per process: (env, policy) by campaign key

@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 CFLAGS = ("-O2", "-fPIC", "-shared")
 _INT = ctypes.c_longlong  # casadi_int in generated code
+_MARGIN, _SENTINELS, _SENTINEL = 64, 8, -123456789
 
 
 class CompiledFunction:
@@ -68,8 +69,13 @@ class CompiledFunction:
             self._arg[i] = a.ctypes.data
         for i, r in enumerate(self.outputs):
             self._res[i] = r.ctypes.data
-        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
-        self._w = np.zeros(max(n_w, 1))
+        # and a margin: qrqp's generated code has been seen to write one integer past its declared
+        # work (CasADi 3.7, an NRHO problem with Np 2, Nc 1), corrupting the heap; the margin's
+        # last entries hold a sentinel that tests check (``margin_intact``)
+        self._iw = np.zeros(2 * max(n_iw, 1) + _MARGIN, dtype=np.int64)
+        self._w = np.zeros(2 * max(n_w, 1) + _MARGIN)
+        self._iw[-_SENTINELS:] = _SENTINEL
+        self._w[-_SENTINELS:] = _SENTINEL
         checkout = getattr(lib, f"{name}_checkout", None)
         self._mem = checkout() if checkout is not None else 0
         self._args = (
@@ -78,6 +84,12 @@ class CompiledFunction:
             self._iw.ctypes.data_as(ctypes.POINTER(_INT)),
             self._w.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
             ctypes.c_int(self._mem),
+        )
+
+    def margin_intact(self) -> bool:
+        """Whether the work arrays' sentinels are untouched (no write far past the declared work)."""
+        return bool(np.all(self._iw[-_SENTINELS:] == _SENTINEL)) and bool(
+            np.all(self._w[-_SENTINELS:] == _SENTINEL)
         )
 
     def __call__(self) -> int:

@@ -248,6 +248,14 @@ def _env_kwargs(args) -> dict:
     kw = {"revolutions": args.revs}
     if args.disturbance is not None:
         kw["disturbance"] = args.disturbance
+    for item in args.env_arg or []:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env-arg must be KEY=VALUE, got {item!r}")
+        try:
+            kw[key] = json.loads(text)
+        except json.JSONDecodeError:
+            kw[key] = text
     return kw
 
 
@@ -278,7 +286,7 @@ def _cmd_montecarlo(args) -> int:
     print(f"  dV total median / p95   {summary['dv_total_mps_median']:.3f} / "
           f"{summary['dv_total_mps_p95']:.3f} m/s")  # fmt: skip
     print(f"  convergence median      {summary['convergence_days_median']:.2f} days "
-          f"(one-revolution mean below {args.converge_km:g} km for good)")  # fmt: skip
+          f"(quarter-revolution mean below {args.converge_km:g} km for good)")  # fmt: skip
     print(f"  solve median            {summary['solve_ms_median']:.3f} ms per impulse")
     print(f"  results                 {args.out}/runs.csv, summary.json, histograms.png")
     return 0
@@ -443,6 +451,8 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--revs", type=_positive_float, default=10.0, help="revolutions (10)")
         sp.add_argument("--seed", type=int, default=0, help="seed (the first, for campaigns)")
         sp.add_argument("--disturbance", default=None, help="paper, paper_biased, srp, sun, none")
+        sp.add_argument("--env-arg", action="append", metavar="KEY=VALUE",
+                        help="another env argument, e.g. initial_position_sigma_km=10 (repeatable)")  # fmt: skip
         if horizons:
             sp.add_argument("--np", type=int, default=None, help="prediction horizon (by family)")
             sp.add_argument("--nc", type=int, default=None, help="control horizon (by family)")
@@ -465,7 +475,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local processes")
     g.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
     mc.add_argument("--converge-km", type=_positive_float, default=20.0,
-                    help="convergence: the distance averaged over a revolution stays below this "
+                    help="convergence: the distance averaged over a quarter revolution stays below this "
                          "for good (20 km)")  # fmt: skip
     mc.add_argument("--out", required=True, help="output folder (a rerun resumes it)")
     mc.set_defaults(func=_cmd_montecarlo)

@@ -16,9 +16,9 @@ there. ``OUT/summary.json`` is written at the end. Results depend on the seed on
 campaign on a process pool, on Dask or serially gives the same rows (but for the timings).
 
 Convergence time: the time (days) after which the distance to the family, averaged over the
-following revolution, stays below ``converge_km`` for the rest of the episode (0 if it always was;
-NaN if the episode ended early or never settled). The average keeps single noisy samples (the
-disturbance kicks the distance by several km per interval) from deciding it.
+following quarter revolution, stays below ``converge_km`` for the rest of the episode (0 if it
+always was; NaN if the episode ended early or never settled). The average keeps single noisy
+samples (the disturbance kicks the distance by several km per interval) from deciding it.
 """
 
 from __future__ import annotations
@@ -75,12 +75,12 @@ class CampaignConfig:
 
 
 def convergence_days(r: Rollout, threshold_km: float) -> float:
-    """Time after which the distance, averaged over the next revolution, stays below
-    ``threshold_km`` (see the module docstring); windows run to the end of the episode."""
+    """Time after which the distance, averaged over the next quarter revolution, stays below
+    ``threshold_km`` (see the module docstring)."""
     if not r.success:
         return math.nan
     d = r.distance_km
-    w = min(r.impulses_per_rev, d.size)
+    w = max(1, min(r.impulses_per_rev // 4, d.size))
     c = np.concatenate([[0.0], np.cumsum(d)])
     mean = (c[w:] - c[:-w]) / w  # mean over samples i .. i + w - 1, for i = 0 .. n - w
     above = np.flatnonzero(mean >= threshold_km)

@@ -110,7 +110,7 @@ def plot_campaign(rows: list[dict], summary: dict, path) -> None:
     ok = [r for r in rows if r["success"]]
     conv = [r["convergence_days"] for r in ok if np.isfinite(r["convergence_days"])]
     panels = (
-        (conv, f"convergence time (days; 1-rev mean below {summary['convergence_km']:g} km)"),
+        (conv, f"convergence time (days; 1/4-rev mean below {summary['convergence_km']:g} km)"),
         ([r["dv_total_mps"] for r in ok], "total dV (m/s)"),
         ([r["solve_ms_median"] for r in rows], "compute per impulse, median of the run (ms)"),
     )

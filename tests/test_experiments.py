@@ -113,7 +113,7 @@ def test_sweep_compare_and_nav_write_their_figures(tmp_path, capsys):
     assert "estimation error RMS" in capsys.readouterr().out
 
 
-def test_convergence_time_is_when_the_revolution_mean_settles():
+def test_convergence_time_is_when_the_quarter_revolution_mean_settles():
     from types import SimpleNamespace
 
     from lunar_gym.experiments import convergence_days
@@ -121,10 +121,10 @@ def test_convergence_time_is_when_the_revolution_mean_settles():
     t = np.arange(61) * 0.5
     d = np.full(61, 5.0)
     d[:10] = 40.0  # a transient over the first 10 samples
-    d[30] = 60.0  # one noisy sample later: its revolution mean stays below 15 km
+    d[30] = 40.0  # one noisy sample later
     r = SimpleNamespace(success=True, distance_km=d, time_days=t, impulses_per_rev=20)
-    # the last window averaging >= 15 km starts at sample 7 (8 samples of 40 km out of 20 reach 15)
-    first_ok = next(i for i in range(61) if np.mean(d[i : i + 20]) < 15.0)
+    # quarter-revolution windows (5 samples): the spike at 30 alone averages 12 km
+    first_ok = next(i for i in range(61) if np.mean(d[i : i + 5]) < 15.0)
     assert convergence_days(r, 15.0) == t[first_ok] and 0 < first_ok <= 10
     r.distance_km = np.full(61, 5.0)
     assert convergence_days(r, 15.0) == 0.0

@@ -87,6 +87,22 @@ def test_residual_jacobian_matches_finite_differences(halo_env, kw):
     assert policy._cost.outputs[0][0] == pytest.approx(float(r.ravel() @ r.ravel()), rel=1e-12)
 
 
+def test_generated_code_stays_inside_its_work_arrays():
+    """The case where qrqp's generated code wrote past its declared integer work (heap
+    corruption, a crash at exit): the padded arrays' sentinels must survive a closed loop."""
+    env = gym.make("lunar_gym/L2NRHO-v0", revolutions=1)
+    policy = FamilyNMPC(env, np_=2, nc=1)
+    obs, _ = env.reset(seed=0)
+    iw_used = 0
+    for _ in range(12):
+        action, _ = policy.predict(obs)
+        obs, *_ = env.step(action)
+    for f in (policy._gn, policy._cost):
+        assert f.margin_intact(), f.name
+        iw_used = max(iw_used, int(np.flatnonzero(f._iw[:-8] != 0).max(initial=-1)) + 1)
+    assert iw_used <= policy._gn._iw.size - 8
+
+
 def test_gauss_newton_and_ipopt_solve_the_same_problem(halo_env):
     gn = FamilyNMPC(halo_env, velocity_gate_mps=None)
     ip = FamilyNMPC(halo_env, solver="ipopt", velocity_gate_mps=None)

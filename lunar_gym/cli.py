@@ -21,6 +21,13 @@ Subcommands
     The strategies on the same seed: ``DIR/compare.png`` and ``DIR/compare.csv``, a table printed.
 ``nav --env ID --revs N [--seed S] --out DIR``
     The NMPC with the EKF: ``DIR/nav.png`` (truth and estimate, delta chi, dV, errors and 3 sigma).
+``train --algo ppo|sac|td3 --env ID --steps N --out DIR [--n-envs K] [--seed S]``
+    A Stable-Baselines3 agent (the ``rl`` extra): ``DIR/best.zip``, ``DIR/last.zip``; resumable.
+``distill --env ID --out DIR [--iterations N] [--episodes N]``
+    Behaviour cloning with DAgger from the NMPC: ``DIR/distilled.pt``.
+``evaluate --env ID --episodes N --policy SPEC [--policy SPEC ...] [--json FILE] [--plot PNG]``
+    Every policy (``nmpc:STRATEGY``, ``zero``, an SB3 ``.zip``, a distilled ``.pt``) on the same
+    seeds: success rate, dV per revolution, distances, compute time per action.
 """
 
 from __future__ import annotations
@@ -402,6 +409,81 @@ def _cmd_nav(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from controllers.rl import train
+
+    train(args.algo, args.env, args.steps, args.out, n_envs=args.n_envs, seed=args.seed,
+          tensorboard=args.tensorboard, env_kwargs={"revolutions": args.revs})  # fmt: skip
+    print(f"{args.algo} on {args.env}: {args.steps} steps; {args.out}/best.zip, last.zip")
+    return 0
+
+
+def _cmd_distill(args) -> int:
+    from controllers.rl import distill
+
+    factory = _factory(args.controller, **_nmpc_kwargs(args))
+    _, rep = distill(args.env, factory, args.out, iterations=args.iterations,
+                     episodes=args.episodes, seed=args.seed,
+                     env_kwargs=_env_kwargs(args))  # fmt: skip
+    print(f"distilled {args.controller} on {args.env}: {rep.samples} labelled states, "
+          f"{rep.iterations} DAgger iterations, loss {rep.train_loss:.3g}, {rep.wall_s:.0f} s; "
+          f"{args.out}/distilled.pt")  # fmt: skip
+    return 0
+
+
+def _policy_from_spec(spec: str, env):
+    if spec == "zero":
+        return make_policy(env, "zero")
+    if spec.startswith("nmpc:") or spec in CONTROLLERS:
+        return make_policy(env, spec.removeprefix("nmpc:"))
+    from controllers.rl import load_policy
+
+    return load_policy(spec, env)
+
+
+def _cmd_evaluate(args) -> int:
+    from lunar_gym.rollout import rollout
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    specs = args.policy or ["nmpc:fixed_chi", "zero"]
+    policies = {spec: _policy_from_spec(spec, env) for spec in specs}  # fail fast on every spec
+    results = []
+    episodes = {}
+    for spec, policy in policies.items():
+        runs = [rollout(env, policy, seed=args.seed + i) for i in range(args.episodes)]
+        episodes[spec] = runs
+        solve = np.concatenate([r.solve_ms for r in runs])
+        revs = sum(r.summary["revolutions"] for r in runs)
+        results.append({
+            "policy": spec, "episodes": len(runs),
+            "success_rate": sum(r.success for r in runs) / len(runs),
+            "dv_per_rev_mps": sum(r.summary["dv_total_mps"] for r in runs) / revs,
+            "distance_mean_km": float(np.mean([r.summary["distance_mean_km"] for r in runs])),
+            "distance_max_km": float(max(r.summary["distance_max_km"] for r in runs)),
+            "compute_ms_per_action": float(np.median(solve)),
+            "revolutions_mean": revs / len(runs),
+        })  # fmt: skip
+    print(
+        f"{env_id}: {args.episodes} episodes per policy, seeds {args.seed}..{args.seed + args.episodes - 1}"
+    )
+    print(
+        f"{'policy':32} {'success':>8} {'dV/rev m/s':>11} {'mean km':>8} {'max km':>8} {'ms/action':>10}"
+    )
+    for r in results:
+        print(f"{r['policy'][:32]:32} {100 * r['success_rate']:7.0f}% {r['dv_per_rev_mps']:11.3f} "
+              f"{r['distance_mean_km']:8.1f} {r['distance_max_km']:8.1f} "
+              f"{r['compute_ms_per_action']:10.4f}")  # fmt: skip
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    if args.plot:
+        from lunar_gym.plotting import plot_evaluation
+
+        plot_evaluation(episodes, args.plot, title=f"{env_id}: {args.episodes} episodes per policy")
+    return 0
+
+
 def _positive_float(text: str) -> float:
     v = float(text)
     if not (np.isfinite(v) and v > 0):
@@ -501,6 +583,34 @@ def _parser() -> argparse.ArgumentParser:
     nv.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS[:-1])
     nv.add_argument("--out", required=True, help="output folder")
     nv.set_defaults(func=_cmd_nav)
+
+    tr = sub.add_parser("train", help="train a Stable-Baselines3 agent (the rl extra)")
+    tr.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
+    tr.add_argument("--env", default="lunar_gym/L2Halo-v0")
+    tr.add_argument("--steps", type=int, required=True, help="environment steps in total")
+    tr.add_argument("--out", required=True, help="output folder (a rerun resumes it)")
+    tr.add_argument("--n-envs", type=int, default=None, help="parallel envs (default by algorithm)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--revs", type=_positive_float, default=10.0, help="episode length (10)")
+    tr.add_argument("--tensorboard", default=None, help="TensorBoard log folder")
+    tr.set_defaults(func=_cmd_train)
+
+    ds = sub.add_parser("distill", help="behaviour cloning with DAgger from the NMPC")
+    common(ds)
+    ds.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS[:-1])
+    ds.add_argument("--iterations", type=int, default=6)
+    ds.add_argument("--episodes", type=int, default=10, help="episodes per DAgger iteration")
+    ds.add_argument("--out", required=True)
+    ds.set_defaults(func=_cmd_distill)
+
+    ev = sub.add_parser("evaluate", help="policies side by side on the same seeds")
+    common(ev, horizons=False)
+    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--policy", action="append",
+                    help="nmpc:STRATEGY, zero, DIR/best.zip or DIR/distilled.pt (repeatable)")  # fmt: skip
+    ev.add_argument("--json", default=None)
+    ev.add_argument("--plot", default=None)
+    ev.set_defaults(func=_cmd_evaluate)
     return p
 
 

@@ -10,7 +10,8 @@ import numpy as np
 from lunar_gym import dynamics
 
 __all__ = [
-    "family_orbits_km", "plot_campaign", "plot_episode", "plot_navigation", "plot_sweep",
+    "family_orbits_km", "plot_campaign", "plot_episode", "plot_evaluation", "plot_navigation",
+    "plot_sweep",
     "trajectory_km",
 ]  # fmt: skip
 
@@ -206,5 +207,26 @@ def plot_navigation(r, model, path, title: str = "") -> None:
     for a in fig.axes:
         a.grid(alpha=0.3)
     fig.suptitle(title or model.name, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_evaluation(episodes: dict, path, title: str = "") -> None:
+    """dV per revolution against the mean distance to the family, one point per episode, one
+    colour per policy."""
+    fig = _figure(7, 5)
+    ax = fig.add_subplot(1, 1, 1)
+    for j, (label, runs) in enumerate(episodes.items()):
+        x = [r.summary["distance_mean_km"] for r in runs]
+        y = [r.summary["dv_per_rev_mps"] for r in runs]
+        ok = np.array([r.success for r in runs])
+        x, y = np.array(x), np.array(y)
+        ax.scatter(x[ok], y[ok], color=f"C{j}", s=18, label=label)
+        ax.scatter(x[~ok], y[~ok], color=f"C{j}", s=18, marker="x")
+    ax.set_xlabel("mean distance to the family (km)")
+    ax.set_ylabel("dV per revolution (m/s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, title="x: left the tube", title_fontsize=7)
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path)

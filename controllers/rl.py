@@ -361,7 +361,7 @@ def _fit(student, obs, act, epochs, seed):
             loss.backward()
             opt.step()
     student.net.eval()
-    return float(loss)
+    return float(loss.detach())
 
 
 def distill(env_id: str, teacher_factory, out, iterations: int = 6, episodes: int = 10,

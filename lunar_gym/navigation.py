@@ -84,7 +84,8 @@ _STATUS = {
     ),
 }
 
-_MODE_PREDICT, _MODE_UPDATE, _MODE_STEP = 1, 2, 3
+_MODE_PREDICT, _MODE_UPDATE, _MODE_STEP, _MODE_ITERATE = 1, 2, 3, 4
+_IEKF_ITER, _IEKF_TOL = 10, 1e-12  # iterated update: at most 10 relinearisations
 
 # packed parameters of the EKF kernel
 _I_MU, _I_H, _I_Q, _I_WALK2, _I_R0, _I_R1, _I_OX = 0, 1, 2, 3, 4, 5, 6
@@ -387,6 +388,43 @@ def _update(x, P, z, n, prm, hp, y, HP, KT, B, C):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _iterated_update(x, P, z, n, prm, hp, y, HP, KT, B, C):
+    """The iterated EKF update in place (the prior x, P fixed; relinearised at the iterate):
+    x_{i+1} = x + K_i (y_i - H_i (x - x_i)), each K_i, y_i, H_i from :func:`_update` at x_i.
+    Returns (status, NIS of the prior); P is the Joseph form at the last linearisation."""
+    x0 = x.copy()
+    p0 = P.copy()
+    xi = x.copy()
+    nis = 0.0
+    for it in range(_IEKF_ITER):
+        for a in range(n):
+            x[a] = xi[a]
+            for b in range(n):
+                P[a, b] = p0[a, b]
+        st, q = _update(x, P, z, n, prm, hp, y, HP, KT, B, C)
+        if st:
+            return st, 0.0
+        if it == 0:
+            nis = q
+        s0 = s1 = s2 = 0.0  # H (x0 - x_i); H is zero past the position columns
+        for k in range(3):
+            d = x0[k] - xi[k]
+            s0 += hp[0, k] * d
+            s1 += hp[1, k] * d
+            s2 += hp[2, k] * d
+        step = 0.0
+        for a in range(n):
+            v = x[a] + (x0[a] - xi[a]) - (KT[0, a] * s0 + KT[1, a] * s1 + KT[2, a] * s2)
+            step = max(step, abs(v - xi[a]))
+            xi[a] = v
+        if step <= _IEKF_TOL:
+            break
+    for a in range(n):
+        x[a] = xi[a]
+    return 0, nis
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _ekf_one(x, P, z, prm, h, nsub, mode, xo, Po):
     """One filter call for one element (substeps of length h): checks, predict and/or update.
 
@@ -425,7 +463,10 @@ def _ekf_one(x, P, z, prm, h, nsub, mode, xo, Po):
         HP = np.empty((3, n))
         KT = np.empty((3, n))
         C = np.empty((n, 3))
-        st, nis = _update(xo, Po, z, n, prm, hp, y, HP, KT, work, C)
+        if mode & _MODE_ITERATE:
+            st, nis = _iterated_update(xo, Po, z, n, prm, hp, y, HP, KT, work, C)
+        else:
+            st, nis = _update(xo, Po, z, n, prm, hp, y, HP, KT, work, C)
         if st:
             return st, 0.0
     for i in range(n):
@@ -967,52 +1008,17 @@ class EKF:
         """Measurement update only (no propagation): returns (x, P, nis) as :meth:`step`."""
         return self._run(x, P, z, None, _MODE_UPDATE)
 
-    def iterated_update(self, x, P, z, iterations: int = 10, tol: float = 1e-12):
+    def iterated_update(self, x, P, z):
         """The iterated EKF's measurement update (Gauss-Newton on the measurement, the prior fixed):
         for a prior so wide that one linearisation is poor, as the paper's P0 = 1e-6 I6 is
         (384 km and 1 m/s), where a plain update leaves tens of km of error near the Moon.
 
         x_{i+1} = x0 + K_i (r_i - H_i (x0 - x_i)), K_i = P0 H_i^T (H_i P0 H_i^T + R)^-1, with r_i
-        and H_i the residual and Jacobian at x_i, until the step is below ``tol``; the covariance
-        is the Joseph form at the last linearisation. Returns (x, P, nis) as :meth:`update` (the NIS
-        of the prior).
+        and H_i the residual and Jacobian at x_i, for at most 10 relinearisations or until the step
+        is below 1e-12; the covariance is the Joseph form at the last linearisation. Returns
+        (x, P, nis) as :meth:`update` (the NIS of the prior). The same kernel as every update.
         """
-        x0 = np.array(x, dtype=np.float64, ndmin=2)
-        p0 = np.array(P, dtype=np.float64, ndmin=3)
-        m, n = x0.shape
-        if p0.shape != (m, n, n) or n != self.n_states:
-            raise ValueError(
-                f"x (N, {self.n_states}) and P (N, n, n) must match, got {x0.shape}, {p0.shape}"
-            )
-        z = np.array(z, dtype=np.float64, ndmin=2)
-        xo, po, nis = np.empty_like(x0), np.empty_like(p0), np.empty(m)
-        for i in range(m):  # row by row, so a row's result never depends on its batch
-            xo[i], po[i], nis[i] = self._iterated_row(x0[i], p0[i], z[i : i + 1], iterations, tol)
-        return xo, po, nis
-
-    def _iterated_row(self, x0, p0, z, iterations, tol):
-        meas, r_cov, n = self.measurements, self.measurements.R, self.n_states
-        h = np.zeros((3, n))
-
-        def linearise(x):
-            h[:, :6] = meas.jacobian(x[None, :6])[0]
-            ph = p0 @ h.T
-            s_mat = h @ ph + r_cov
-            return meas.residual(x[None, :6], z)[0], s_mat, ph @ np.linalg.inv(s_mat)
-
-        res, s_mat, gain = linearise(x0)
-        nis = float(res @ np.linalg.solve(s_mat, res))
-        xi = x0
-        for _ in range(iterations):
-            x_new = x0 + gain @ (res - h @ (x0 - xi))
-            step = np.max(np.abs(x_new - xi))
-            xi = x_new
-            res, s_mat, gain = linearise(xi)
-            if step <= tol:
-                break
-        a = np.eye(n) - gain @ h
-        p_new = a @ p0 @ a.T + gain @ r_cov @ gain.T
-        return xi, 0.5 * (p_new + p_new.T), nis
+        return self._run(x, P, z, None, _MODE_UPDATE | _MODE_ITERATE)
 
 
 def nees(x_est, P, truth) -> np.ndarray:

@@ -422,9 +422,10 @@ def _cmd_distill(args) -> int:
     from controllers.rl import distill
 
     factory = _factory(args.controller, **_nmpc_kwargs(args))
+    hidden = tuple(_ranges(args.hidden, "--hidden"))
     _, rep = distill(args.env, factory, args.out, iterations=args.iterations,
-                     episodes=args.episodes, seed=args.seed,
-                     env_kwargs=_env_kwargs(args))  # fmt: skip
+                     episodes=args.episodes, seed=args.seed, env_kwargs=_env_kwargs(args),
+                     hidden=hidden)  # fmt: skip
     print(f"distilled {args.controller} on {args.env}: {rep.samples} labelled states, "
           f"{rep.iterations} DAgger iterations, loss {rep.train_loss:.3g}, {rep.wall_s:.0f} s; "
           f"{args.out}/distilled.pt")  # fmt: skip
@@ -600,6 +601,7 @@ def _parser() -> argparse.ArgumentParser:
     ds.add_argument("--controller", default="fixed_chi", choices=CONTROLLERS[:-1])
     ds.add_argument("--iterations", type=int, default=6)
     ds.add_argument("--episodes", type=int, default=10, help="episodes per DAgger iteration")
+    ds.add_argument("--hidden", default="128,128", help="hidden layer widths (128,128)")
     ds.add_argument("--out", required=True)
     ds.set_defaults(func=_cmd_distill)
 

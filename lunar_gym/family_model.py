@@ -46,9 +46,12 @@ One source for the arithmetic
 -----------------------------
 :func:`basis_tables` (Chebyshev and Fourier tables by recurrences using only + - * on s, cos nu and
 sin nu) and :func:`basis_vector` (their products for a term list) are plain Python. Numba compiles
-them into the numeric kernels (evaluation with derivatives, the design matrix, the projection's
-Newton iteration) and the very same functions, called on CasADi symbols, build
-:meth:`FamilyModel.casadi`. The derivatives d/ds follow from the Chebyshev derivative recurrence
+them into the numeric kernels (the tables into the evaluation with derivatives and the projection's
+Newton iteration, both into the design matrix) and the very same functions, called on CasADi
+symbols, build :meth:`FamilyModel.casadi`. The evaluation sums the same products over each piece's
+full tensor grid of (T_a, trig) with zero coefficients where the basis has no term: first over the
+harmonics, once for X and its nu derivatives, then over the Chebyshev polynomials. The derivatives
+d/ds follow from the Chebyshev derivative recurrence
 D^m T_a = 2 m D^(m-1) T_(a-1) + 2 s D^m T_(a-1) - D^m T_(a-2), and d/dnu swaps cos and sin with a
 factor k.
 """
@@ -167,28 +170,16 @@ _cheb_derivative = numba.njit(cache=True, inline="always")(_chebyshev_derivative
 
 
 # ------------------------------------------------------------------------------- numeric kernels
-# ``model`` is the tuple FamilyModel._packed: (bounds, centre, halfwidth, offsets, cheb_index,
-# trig_index, coef_t (6, n_terms_total), n_cheb, n_trig). The per-state loops index shared arrays
-# without taking views of them (a view of an array shared between threads costs a contended
-# reference count); each block of states gets its own scratch arrays.
+# ``model`` is the tuple FamilyModel._packed: (bounds, centre, halfwidth, coef, n_cheb, n_trig) with
+# coef (n_pieces, n_trig_max, 6 * n_cheb_max) the coefficients on the full tensor grid of each piece:
+# coef[j, f, i * n_cheb_max + a] multiplies T_a(s) trig[f] in state component i (zero where the
+# piece's basis has no such term). The per-state loops index shared arrays without taking views of
+# them (a view of an array shared between threads costs a contended reference count); each block of
+# states gets its own scratch arrays.
 @numba.njit(cache=True)
 def _wrap(nu):
     w = nu - _TWO_PI * math.floor((nu + math.pi) / _TWO_PI)
     return w - _TWO_PI if w >= math.pi else w
-
-
-@numba.njit(cache=True, fastmath={"reassoc", "contract"})
-def _contract(b, coef_t, start, n, out, row, ncomp):
-    """out[row, j] = sum_t b[t] coef_t[j, start + t] for t < n, j < ncomp: dot products, vectorised.
-
-    Unsigned indices spare the negative-index checks that would stop the vectorisation.
-    """
-    first = np.uint64(start)
-    for j in range(ncomp):
-        acc = 0.0
-        for t in range(np.uint64(n)):
-            acc += b[t] * coef_t[j, first + t]
-        out[row, j] = acc
 
 
 @numba.njit(cache=True)
@@ -207,11 +198,8 @@ def _piece_of(bounds, chi):
 
 @numba.njit(cache=True)
 def _scratch(model):
-    """Scratch arrays for one thread: Chebyshev and trig tables with derivatives, basis vector."""
-    offsets, n_cheb, n_trig = model[3], model[7], model[8]
-    nt = 0
-    for j in range(offsets.shape[0] - 1):
-        nt = max(nt, np.int64(offsets[j + 1] - offsets[j]))
+    """Scratch arrays for one thread: Chebyshev and trig tables with derivatives, Fourier sums."""
+    coef, n_cheb, n_trig = model[3], model[4], model[5]
     nc = n_cheb.max()
     nf = n_trig.max()
     return (
@@ -221,9 +209,49 @@ def _scratch(model):
         np.empty(nf),
         np.empty(nf),
         np.empty(nf),
-        np.empty(nt),
+        np.empty((3, coef.shape[2])),
         np.empty((6, 6)),
     )
+
+
+@numba.njit(cache=True)
+def _fourier_sums(coef, j, trig, dtrig, d2trig, nf, width, order, g):
+    """g[m, q] = sum_f u_m[f] coef[j, f, q] for q < width, u_0..2 = trig, d/dnu, d2/dnu2 (m <= order).
+
+    The loop over q is elementwise (no reduction), so it vectorises without reassociation and every
+    caller gets the same bits whatever the order.
+    """
+    for m in range(order + 1):
+        for q in range(width):
+            g[m, q] = 0.0
+    for f in range(nf):
+        u0 = trig[f]
+        if order == 0:
+            for q in range(width):
+                g[0, q] += u0 * coef[j, f, q]
+        elif order == 1:
+            u1 = dtrig[f]
+            for q in range(width):
+                c = coef[j, f, q]
+                g[0, q] += u0 * c
+                g[1, q] += u1 * c
+        else:
+            u1 = dtrig[f]
+            u2 = d2trig[f]
+            for q in range(width):
+                c = coef[j, f, q]
+                g[0, q] += u0 * c
+                g[1, q] += u1 * c
+                g[2, q] += u2 * c
+
+
+@numba.njit(cache=True, inline="always")
+def _chebyshev_sum(t, g, m, base, nc):
+    """sum_a t[a] g[m, base + a] for a < nc."""
+    acc = 0.0
+    for a in range(nc):
+        acc += t[a] * g[m, base + a]
+    return acc
 
 
 @numba.njit(cache=True)
@@ -232,49 +260,40 @@ def _evaluate_point(model, j, chi, nu, order, scratch, ncomp):
 
     Row 0 = X; order >= 1 adds rows 1 = dX/dchi and 2 = dX/dnu; order 2 adds rows 3 = d2X/dchi2,
     4 = d2X/dchi dnu, 5 = d2X/dnu2. Only the first ``ncomp`` state components are computed (3: the
-    position, all a position-only projection needs).
+    position, all a position-only projection needs). The sum over the tensor grid runs over the
+    harmonics first (:func:`_fourier_sums`, one pass for all the derivatives in nu), then over the
+    Chebyshev polynomials; row 0 has the same bits whatever the order.
     """
-    centre, half, offsets, cheb_index, trig_index = model[1], model[2], model[3], model[4], model[5]
-    coef_t, n_cheb, n_trig = model[6], model[7], model[8]
-    cheb, dcheb, d2cheb, trig, dtrig, d2trig, b, out = scratch
+    centre, half, coef, n_cheb, n_trig = model[1], model[2], model[3], model[4], model[5]
+    cheb, dcheb, d2cheb, trig, dtrig, d2trig, g, out = scratch
     nc = n_cheb[j]
     nf = n_trig[j]
-    start = offsets[j]
-    stop = offsets[j + 1]
-    nt = stop - start
+    stride = coef.shape[2] // 6
     h = half[j]
     s = (chi - centre[j]) / h
     _basis_tables(s, math.cos(nu), math.sin(nu), cheb, trig, nc, nf)
-    _basis_vector(cheb, trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 0, ncomp)
-    if order < 1:
-        return
-    _cheb_derivative(s, cheb, dcheb, nc, 1)
-    for f in range(0, nf, 2):
-        k = f // 2
-        dtrig[f] = -k * trig[f + 1]
-        dtrig[f + 1] = k * trig[f]
-    _basis_vector(dcheb, trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 1, ncomp)
-    _basis_vector(cheb, dtrig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 2, ncomp)
+    if order >= 1:
+        _cheb_derivative(s, cheb, dcheb, nc, 1)
+        for f in range(0, nf, 2):
+            k = f // 2
+            dtrig[f] = -k * trig[f + 1]
+            dtrig[f + 1] = k * trig[f]
+    if order >= 2:
+        _cheb_derivative(s, dcheb, d2cheb, nc, 2)
+        for f in range(nf):
+            k = f // 2
+            d2trig[f] = -k * k * trig[f]
+    _fourier_sums(coef, j, trig, dtrig, d2trig, nf, ncomp * stride, order, g)
     for i in range(ncomp):
-        out[1, i] /= h
-    if order < 2:
-        return
-    _cheb_derivative(s, dcheb, d2cheb, nc, 2)
-    for f in range(nf):
-        k = f // 2
-        d2trig[f] = -k * k * trig[f]
-    _basis_vector(d2cheb, trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 3, ncomp)
-    _basis_vector(dcheb, dtrig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 4, ncomp)
-    _basis_vector(cheb, d2trig, cheb_index, trig_index, start, stop, b)
-    _contract(b, coef_t, start, nt, out, 5, ncomp)
-    for i in range(ncomp):
-        out[3, i] /= h * h
-        out[4, i] /= h
+        base = i * stride
+        out[0, i] = _chebyshev_sum(cheb, g, 0, base, nc)
+        if order >= 1:
+            out[1, i] = _chebyshev_sum(dcheb, g, 0, base, nc) / h
+            out[2, i] = _chebyshev_sum(cheb, g, 1, base, nc)
+        if order >= 2:
+            out[3, i] = _chebyshev_sum(d2cheb, g, 0, base, nc) / (h * h)
+            out[4, i] = _chebyshev_sum(dcheb, g, 1, base, nc) / h
+            out[5, i] = _chebyshev_sum(cheb, g, 2, base, nc)
 
 
 @numba.njit(cache=True)
@@ -307,15 +326,20 @@ def _design_kernel(s, nu, cheb_index, trig_index, n_cheb, n_trig, out):
         _basis_vector(cheb, trig, cheb_index, trig_index, 0, n_terms, out[i])
 
 
-@numba.njit(cache=True)
-def _objective(model, j, chi, nu, x, w, scratch, ncomp):
-    _evaluate_point(model, j, chi, nu, 0, scratch, ncomp)
-    res = scratch[7]
+@numba.njit(cache=True, inline="always")
+def _misfit(res, x, w, ncomp):
+    """f = |W (x - X)|^2 / 2 with X = res[0] (an evaluation's row 0)."""
     f = 0.0
     for i in range(ncomp):
         r = w[i] * (x[i] - res[0, i])
         f += r * r
     return 0.5 * f
+
+
+@numba.njit(cache=True)
+def _objective(model, j, chi, nu, x, w, scratch, ncomp):
+    _evaluate_point(model, j, chi, nu, 0, scratch, ncomp)
+    return _misfit(scratch[7], x, w, ncomp)
 
 
 @numba.njit(cache=True)
@@ -325,7 +349,10 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp):
     Newton's method (Gauss-Newton where the Hessian is not positive definite), steps clamped in chi
     and nu, an Armijo line search, chi held at a bound while the step points outwards. Returns
     (chi, nu, f, converged, active) with active = -1 / +1 when chi ends held at the lower / upper
-    bound, else 0.
+    bound, else 0; scratch[7][0] then holds the point P_j(chi, nu) (its first ncomp components).
+
+    The first trial point of each line search is evaluated with its derivatives: when it is
+    accepted, as it nearly always is, they serve the next iteration without a second evaluation.
     """
     lo = model[0][j]
     hi = model[0][j + 1]
@@ -337,8 +364,11 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp):
     converged = False
     active = 0
     f = 0.0
+    evaluated = False  # whether scratch holds the derivatives at (chi, nu)
     for _ in range(max_iter):
-        _evaluate_point(model, j, chi, nu, 2, scratch, ncomp)
+        if not evaluated:
+            _evaluate_point(model, j, chi, nu, 2, scratch, ncomp)
+        evaluated = False
         f = 0.0
         gc = 0.0
         gn = 0.0
@@ -408,12 +438,17 @@ def _solve_piece(model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp):
         chi_t = chi
         nu_t = nu
         t = 1.0
-        for _ in range(_MAX_HALVINGS):
+        for halving in range(_MAX_HALVINGS):
             chi_t = min(max(chi + t * dchi, lo), hi)
             nu_t = nu + t * dnu
-            f_t = _objective(model, j, chi_t, nu_t, x, w, scratch, ncomp)
+            if halving == 0:
+                _evaluate_point(model, j, chi_t, _wrap(nu_t), 2, scratch, ncomp)
+                f_t = _misfit(res, x, w, ncomp)
+            else:
+                f_t = _objective(model, j, chi_t, _wrap(nu_t), x, w, scratch, ncomp)
             if f_t <= f + _ARMIJO * (gc * (chi_t - chi) + gn * (nu_t - nu)) + slack:
                 accepted = True
+                evaluated = halving == 0
                 break
             t *= 0.5
         if not accepted:
@@ -432,7 +467,7 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
     errors at a boundary, so when the best point lies within a band of a boundary the neighbour not
     yet searched is searched too. The best point visited wins; a point at the upper boundary of a
     piece other than the last is reported just below it, where that piece owns it by the [lo, hi)
-    rule. Returns (chi, nu, f, converged, piece).
+    rule. Returns (chi, nu, f, converged, piece), with the point P(chi, nu) (6) in scratch[7][0].
     """
     bounds = model[0]
     n_pieces = bounds.shape[0] - 1
@@ -442,6 +477,7 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
         model, j, chi0, nu0, x, w, tol, max_iter, scratch, ncomp
     )
     best_chi, best_nu, best_f, best_conv, best_j = chi, nu, f, conv, j
+    in_scratch = ncomp == 6  # whether scratch holds the best point (the last one solved for)
     first = j
     last = j
     step = active
@@ -453,6 +489,7 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
         chi, nu, f, conv, active = _solve_piece(
             model, j, chi, nu, x, w, tol, max_iter, scratch, ncomp
         )
+        in_scratch = ncomp == 6 and f < best_f
         if f < best_f:
             best_chi, best_nu, best_f, best_conv, best_j = chi, nu, f, conv, j
     jb = best_j
@@ -465,10 +502,14 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
                 chi, nu, f, conv, active = _solve_piece(
                     model, k, bounds[max(k, jb)], nu_b, x, w, tol, max_iter, scratch, ncomp
                 )
+                in_scratch = ncomp == 6 and f < best_f
                 if f < best_f:
                     best_chi, best_nu, best_f, best_conv, best_j = chi, nu, f, conv, k
     if best_j < n_pieces - 1 and best_chi >= bounds[best_j + 1]:
         best_chi = np.nextafter(bounds[best_j + 1], -np.inf)
+        in_scratch = False
+    if not in_scratch:
+        _evaluate_point(model, best_j, best_chi, best_nu, 0, scratch, 6)
     return best_chi, best_nu, best_f, best_conv, best_j
 
 
@@ -505,7 +546,6 @@ def _project_rows(
         out_cn[i, 1] = nu
         out_piece[i] = j
         out_conv[i] = conv
-        _evaluate_point(model, j, chi, nu, 0, scratch, 6)
         dr = 0.0
         dv = 0.0
         for k in range(6):
@@ -1015,20 +1055,23 @@ class FamilyModel:
         return out
 
     def _pack(self) -> None:
-        """Concatenate the pieces into the arrays the kernels read."""
+        """Lay the pieces out as the arrays the kernels read (see the numeric kernels' comment)."""
         bounds = np.array([p.lo for p in self.pieces] + [self.chi_range[1]])
-        offsets = np.cumsum([0] + [p.n_terms for p in self.pieces]).astype(np.uint64)
         indices = [_term_indices(p.terms) for p in self.pieces]
         n_cheb = np.array([i[2] for i in indices], dtype=np.int64)
         n_trig = np.array([i[3] for i in indices], dtype=np.int64)
+        stride = int(n_cheb.max())
+        coef = np.zeros((len(self.pieces), int(n_trig.max()), 6 * stride))
+        for j, (p, (cheb_index, trig_index, _, _)) in enumerate(
+            zip(self.pieces, indices, strict=True)
+        ):
+            for i in range(6):
+                coef[j, trig_index, i * stride + cheb_index] = p.coefficients[:, i]
         self._packed = (
             bounds,
             np.array([p.centre for p in self.pieces]),
             np.array([p.halfwidth for p in self.pieces]),
-            offsets,
-            np.concatenate([i[0] for i in indices]),
-            np.concatenate([i[1] for i in indices]),
-            np.ascontiguousarray(np.concatenate([p.coefficients for p in self.pieces]).T),
+            coef,
             n_cheb,
             n_trig,
         )

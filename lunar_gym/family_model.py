@@ -513,6 +513,19 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
     return best_chi, best_nu, best_f, best_conv, best_j
 
 
+@numba.njit(cache=True, inline="always")
+def _distances(x, res):
+    """Position and velocity distances of the state x (6) from the point res[0] (6)."""
+    dr = 0.0
+    dv = 0.0
+    for k in range(3):
+        d = x[k] - res[0, k]
+        dr += d * d
+        d = x[k + 3] - res[0, k + 3]
+        dv += d * d
+    return math.sqrt(dr), math.sqrt(dv)
+
+
 @numba.njit(cache=True)
 def _project_rows(
     model,
@@ -546,17 +559,9 @@ def _project_rows(
         out_cn[i, 1] = nu
         out_piece[i] = j
         out_conv[i] = conv
-        dr = 0.0
-        dv = 0.0
         for k in range(6):
             out_point[i, k] = res[0, k]
-            d = x[k] - res[0, k]
-            if k < 3:
-                dr += d * d
-            else:
-                dv += d * d
-        out_dist[i, 0] = math.sqrt(dr)
-        out_dist[i, 1] = math.sqrt(dv)
+        out_dist[i, 0], out_dist[i, 1] = _distances(x, res)
 
 
 @numba.njit(cache=True, parallel=True)

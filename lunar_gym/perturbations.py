@@ -88,6 +88,17 @@ class Component:
         """(n, 3) acceleration held over each of the n substeps of length h starting at t0, or None."""
         return None
 
+    def held_into(self, episode, rng, t0, h, n, system, out: np.ndarray, first: bool) -> bool:
+        """Write (``first``) or add :meth:`held` into ``out`` (n, 3); False when it gives None."""
+        a = self.held(episode, rng, t0, h, n, system)
+        if a is None:
+            return False
+        if first:
+            out[...] = a
+        else:
+            out += a
+        return True
+
     def sun(self, episode: dict, t0: float):
         """(4,) Sun parameters for the RK4 kernel at the interval starting at t0, or None."""
         return None
@@ -107,6 +118,13 @@ class WhiteAcceleration(Component):
 
     def held(self, episode, rng, t0, h, n, system):
         return self.sigma * rng.standard_normal((n, 3))
+
+    def held_into(self, episode, rng, t0, h, n, system, out, first):
+        if not first:
+            return super().held_into(episode, rng, t0, h, n, system, out, first)
+        rng.standard_normal(out=out)  # the draws of held(), without a temporary
+        out *= self.sigma
+        return True
 
 
 @dataclass(frozen=True)
@@ -200,16 +218,25 @@ class Disturbance:
 
     def interval(self, episodes, rng, t0: float, h: float, n: int, system):
         """(accel (n, 3) or None, sun (4,) or None) for the interval of n substeps from t0."""
-        acc = None
+        acc = np.empty((n, 3))
+        held, sun = self.interval_into(episodes, rng, t0, h, n, system, acc)
+        return (acc if held else None), sun
+
+    def interval_into(self, episodes, rng, t0, h, n, system, acc: np.ndarray):
+        """:meth:`interval` writing the acceleration into ``acc`` (n, 3), zero when none is held.
+
+        Returns (whether any component holds an acceleration, sun (4,) or None).
+        """
+        held = False
         sun = None
         for c, ep in zip(self.components, episodes, strict=True):
-            a = c.held(ep, rng, t0, h, n, system)
-            if a is not None:
-                acc = np.array(a, dtype=float) if acc is None else acc + a
+            held = c.held_into(ep, rng, t0, h, n, system, acc, not held) or held
             s = c.sun(ep, t0)
             if s is not None:
                 sun = s
-        return acc, sun
+        if not held:
+            acc[...] = 0.0
+        return held, sun
 
 
 PRESETS = {

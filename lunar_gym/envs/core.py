@@ -20,9 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lunar_gym.envs.kernels import nu_coefficients, score_observe, step_rows
+from lunar_gym.envs import kernels as K
+from lunar_gym.envs.kernels import gather, nu_coefficients, reset_rows, step_rows
 from lunar_gym.family_model import _MAX_ITER, _STEP_TOL, FamilyModel
-from lunar_gym.navigation import EKF, MeasurementModel, nees
+from lunar_gym.navigation import EKF, MeasurementModel
 from lunar_gym.orbits.families import load_family
 from lunar_gym.perturbations import BiasAcceleration, Disturbance, make_disturbance
 from lunar_gym.system import CR3BPSystem
@@ -32,6 +33,7 @@ __all__ = ["EnvConfig", "Simulator", "OBS_SIZE", "decode_control_interval", "dec
 OBS_SIZE = 19
 _NO_SUN = np.zeros((0, 4))
 TERMINATION_REASONS = ("", "left_tube", "impact", "left_family_range", "diverged")
+_REASONS = np.array(TERMINATION_REASONS, dtype=object)
 
 
 def _number(value, name: str, lo: float = 0.0, strict: bool = True) -> float:
@@ -126,8 +128,25 @@ def decode_control_interval(obs, nominal_interval: float) -> np.ndarray:
     return nominal_interval * (1.0 + o[..., 18])
 
 
+def _columns(array: str, key):
+    """A property: the view ``getattr(self, array)[:, key]`` (made on access, so pickling works)."""
+    return property(lambda self: getattr(self, array)[:, key])
+
+
 class Simulator:
     """N episodes of the family-keeping problem, advanced together (see the module docstring)."""
+
+    # named views of the kernels' state arrays (see lunar_gym.envs.kernels)
+    truth = _columns("_F", slice(K.F_TRUTH, K.F_TRUTH + 6))
+    point = _columns("_F", slice(K.F_POINT, K.F_POINT + 6))
+    epoint = _columns("_F", slice(K.F_EPOINT, K.F_EPOINT + 6))
+    est = _columns("_F", slice(K.F_EST, None))
+    chi, nu, echi, enu = (_columns("_F", c) for c in (K.F_CHI, K.F_NU, K.F_ECHI, K.F_ENU))
+    dt, t, distance = (_columns("_F", c) for c in (K.F_DT, K.F_T, K.F_DIST))
+    last_dv, dv_total = _columns("_F", K.F_LAST_DV), _columns("_F", K.F_DV_TOTAL)
+    nis, nees = _columns("_F", K.F_NIS), _columns("_F", K.F_NEES)
+    steps, max_steps = _columns("_I", K.I_STEPS), _columns("_I", K.I_MAX_STEPS)
+    reason = _columns("_I", K.I_REASON)
 
     def __init__(self, config: EnvConfig, n: int, system: CR3BPSystem | None = None):
         self.config = config
@@ -173,19 +192,32 @@ class Simulator:
         lo, hi = m.chi_range
         pad = config.start_margin * (hi - lo)
         self.start_range = (lo + pad, hi - pad)
-        self._meas = np.concatenate(
-            [self.measurements.observer_position,
-             [self.measurements.range_sigma, self.measurements.los_sigma]]
-        )  # fmt: skip
-        self._nuc = nu_coefficients(m.kind, m.libration_point_x, 1.0 - s.mu, m.branch)
         report_cov = config.navigation and config.observation == "estimate"
-        self._score_prm = np.array(
-            [
-                1.0 - s.mu, s.from_km(s.secondary_radius_km), -s.mu, s.from_km(s.primary_radius_km),
-                lo, hi, self.tube, s.from_km(config.distance_scale_km), config.dv_weight,
-                s.from_mps(config.dv_scale_mps), m.libration_point_x, *self.scales,
-                1.0 if report_cov else 0.0, self.nominal_interval,
-            ]
+        prm = np.zeros(K.P_SIZE)
+        prm[K.P_MU], prm[K.P_DV_MAX] = s.mu, self.dv_max
+        prm[K.P_OBSERVER : K.P_OBSERVER + 3] = self.measurements.observer_position
+        prm[K.P_RANGE_SIGMA] = self.measurements.range_sigma
+        prm[K.P_LOS_SIGMA] = self.measurements.los_sigma
+        prm[K.P_WEIGHTS : K.P_WEIGHTS + 6] = self._weights
+        prm[K.P_NUC : K.P_NUC + 4] = nu_coefficients(
+            m.kind, m.libration_point_x, 1.0 - s.mu, m.branch
+        )
+        prm[K.P_TOL], prm[K.P_MAX_ITER] = _STEP_TOL, _MAX_ITER
+        prm[K.P_SQRT_P0] = math.sqrt(self.ekf.p0)
+        prm[K.P_POS_SIGMA] = s.from_km(config.initial_position_sigma_km)
+        prm[K.P_VEL_SIGMA] = s.from_mps(config.initial_velocity_sigma_mps)
+        prm[K.P_SCORE :] = [
+            1.0 - s.mu, s.from_km(s.secondary_radius_km), -s.mu, s.from_km(s.primary_radius_km),
+            lo, hi, self.tube, s.from_km(config.distance_scale_km), config.dv_weight,
+            s.from_mps(config.dv_scale_mps), m.libration_point_x, *self.scales,
+            1.0 if report_cov else 0.0, self.nominal_interval,
+        ]  # fmt: skip
+        self._prm = prm
+        self._p0 = self.ekf.initial_covariance(1)[0]
+        self._max_steps = max(1, int(round(config.revolutions * config.impulses_per_rev)))
+        # the kernels' switches: run the filter, project the estimate, observe the truth
+        self._flags = (
+            config.navigation, config.observation == "estimate", config.observation == "truth"
         )  # fmt: skip
         self._rngs: list = []  # one Generator per row, set by the env that owns the simulator
         self._allocate()
@@ -193,31 +225,22 @@ class Simulator:
     # ------------------------------------------------------------------ state
     def _allocate(self):
         n, k = self.n, self.n_est
-        self.truth = np.zeros((n, 6))
-        self.est = np.zeros((n, k))
+        # the kernels' arrays (see lunar_gym.envs.kernels), and named views of their columns
+        self._F = np.zeros((n, K.F_EST + k))
+        self._I = np.zeros((n, 3), dtype=np.int64)
+        self._I[:, K.I_MAX_STEPS] = 1
+        self._F[:, K.F_DT] = 1.0
         self.cov = np.zeros((n, k, k))
-        self.dt = np.ones(n)
-        self.t = np.zeros(n)
-        self.steps = np.zeros(n, dtype=np.int64)
-        self.max_steps = np.ones(n, dtype=np.int64)
-        self.chi = np.zeros(n)
-        self.nu = np.zeros(n)
-        self.echi = np.zeros(n)
-        self.enu = np.zeros(n)
-        self.distance = np.zeros(n)
-        self._dist = np.zeros((n, 2))
         self._obs = np.zeros((n, OBS_SIZE))
-        self._reward = np.zeros(n)
-        self._terminated = np.zeros(n, dtype=bool)
-        self._truncated = np.zeros(n, dtype=bool)
-        self.point = np.zeros((n, 6))
-        self.epoint = np.zeros((n, 6))
-        self.dv_total = np.zeros(n)
-        self.last_dv = np.zeros(n)
-        self.nis = np.zeros(n)
-        self.nees = np.zeros(n)
-        self.reason = np.zeros(n, dtype=np.int64)
+        self._done = np.zeros((n, 2), dtype=bool)
+        self._state = (self._F, self._I, self.cov, self._obs, self._done)  # as the kernels take it
         self.episodes: list = [None] * n
+        # per-step inputs, filled row by row from each row's generator
+        self._acc = np.zeros((n, self.config.substeps, 3))
+        self._sun = np.zeros((n, 4))
+        self._noise = np.zeros((n, 3))
+        self._all_rows = np.arange(n)
+        self._info_layout, self._info_cols, self._info_scale = self._info_spec()
 
     def reset_rows(self, rows, rngs) -> None:
         """Start new episodes in ``rows``, drawing from ``rngs[i]`` for row i.
@@ -226,152 +249,118 @@ class Simulator:
         disturbance's episode draws, the initial estimate error (6 normals) and the noise of the
         first measurement set; the numerics then run batched.
         """
-        cfg, s, model = self.config, self.system, self.model
+        cfg, s = self.config, self.system
         rows = np.asarray(rows, dtype=np.int64)
-        k = rows.size
-        chi, nu, disp = np.empty(k), np.empty(k), np.empty((k, 6))
-        for r, i in enumerate(rows):
+        draws = np.empty((rows.size, K.D_SIZE))
+        lo, hi = self.start_range
+        for r, i in enumerate(rows.tolist()):
             rng = rngs[i]
-            chi[r] = rng.uniform(*self.start_range)
-            nu[r] = rng.uniform(-np.pi, np.pi)
-            disp[r] = rng.standard_normal(6)
+            d = draws[r]
+            d[K.D_CHI] = rng.uniform(lo, hi)
+            d[K.D_NU] = rng.uniform(-np.pi, np.pi)
+            rng.standard_normal(out=d[K.D_DISP : K.D_DISP + 6])
             self.episodes[i] = self.disturbance.start(rng, s)
-        x = model.evaluate(chi, nu)
-        x[:, :3] += s.from_km(cfg.initial_position_sigma_km) * disp[:, :3]
-        x[:, 3:] += s.from_mps(cfg.initial_velocity_sigma_mps) * disp[:, 3:]
-        self.truth[rows] = x
-        self.dt[rows] = model.period(chi) / cfg.impulses_per_rev
-        self.t[rows] = 0.0
-        self.steps[rows] = 0
-        self.max_steps[rows] = max(1, int(round(cfg.revolutions * cfg.impulses_per_rev)))
-        if cfg.navigation:
-            gens = [rngs[i] for i in rows]
-            x0, p0 = self.ekf.initial_estimate(x, gens)
-            noise = np.stack([g.standard_normal(3) for g in gens])
-            z = self.measurements.measure(x, noise)
-            x0, p0, nis = self.ekf.update(x0, p0, z)  # the first measurement set, at t = 0
-            self.est[rows], self.cov[rows], self.nis[rows] = x0, p0, nis
-        else:
-            self.est[rows, :6] = x
-            self.cov[rows] = 0.0
-            self.nis[rows] = 0.0
-        self.chi[rows], self.nu[rows] = chi, nu
-        self.echi[rows], self.enu[rows] = chi, nu
-        self.dv_total[rows] = 0.0
-        self.last_dv[rows] = 0.0
-        self.reason[rows] = 0
-        self._project(rows)
-        self._nees(rows)
-        self._score()  # observations of the new episodes (their reward and flags are unused)
-        self.reason[rows] = 0  # a new episode has not ended, wherever it starts
-
-    def _nees(self, rows) -> None:
-        if self.config.navigation:
-            self.nees[rows] = nees(self.est[rows, :6], self.cov[rows, :6, :6], self.truth[rows])
-
-    def _project(self, rows) -> None:
-        model, vw = self.model, self.velocity_weight
-        p = model.project(
-            self.truth[rows], self.chi[rows], model.nu_angle(self.truth[rows]), velocity_weight=vw
-        )
-        self.chi[rows], self.nu[rows] = p.chi, p.nu
-        self._dist[rows, 0], self._dist[rows, 1] = p.distance, p.velocity_distance
-        self._set_distance(rows)
-        self.point[rows] = p.point
-        if self.config.observation == "truth":
-            self.echi[rows], self.enu[rows], self.epoint[rows] = p.chi, p.nu, p.point
-            return
-        e = self.est[rows, :6]
-        q = model.project(e, self.echi[rows], model.nu_angle(e), velocity_weight=vw)
-        self.echi[rows], self.enu[rows], self.epoint[rows] = q.chi, q.nu, q.point
-
-    def _set_distance(self, rows) -> None:
-        """The state-space distance to the family: sqrt(|dr|^2 + (w |dv|)^2), LU."""
-        dr, dvel = self._dist[rows, 0], self._dist[rows, 1]
-        self.distance[rows] = np.sqrt(dr**2 + (self.velocity_weight * dvel) ** 2)
+            if cfg.navigation:  # the estimate error, then the first measurement's noise
+                rng.standard_normal(out=d[K.D_EST : K.D_NOISE + 3])
+        draws[:, K.D_DT] = self.model.period(draws[:, K.D_CHI]) / cfg.impulses_per_rev
+        failed = reset_rows(
+            rows, draws, *self._state, self._p0, self._max_steps, cfg.substeps, *self._flags, self.ekf._prm,
+            self._prm, self.model._packed,
+        )  # fmt: skip
+        if failed >= 0:
+            raise FloatingPointError(f"the filter's first update failed in row {failed}")
 
     def step(self, actions: np.ndarray, active=None):
-        """Advance the ``active`` rows (default all) one interval.
+        """Advance the ``active`` rows (default all) by one interval with finite ``actions`` (N, 3).
 
         Inactive rows are left untouched and draw nothing from their generators. Returns (reward,
         terminated, truncated) arrays over all rows (meaningful for the active ones).
         """
         cfg, s = self.config, self.system
-        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 3)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {actions!r}")
-        rows = np.arange(self.n) if active is None else np.flatnonzero(active)
-        dv = np.clip(a[rows], -1.0, 1.0) * self.dv_max  # applied by the kernel, truth and estimate
-        self.last_dv[rows] = np.linalg.norm(dv, axis=1)
-        self.dv_total[rows] += self.last_dv[rows]
+        a = np.ascontiguousarray(actions, dtype=np.float64).reshape(self.n, 3)
+        rows = self._all_rows if active is None else np.flatnonzero(active)
         n_sub = cfg.substeps
-        k = rows.size
-        acc = np.zeros((k, n_sub, 3))
-        sun = np.zeros((k, 4))
+        acc, sun, noise = self._acc, self._sun, self._noise
         has_sun = False
-        noise = np.empty((k, 3))
-        for r, i in enumerate(rows):  # each row draws from its own generator, in a fixed order
-            h = self.dt[i] / n_sub
-            a_i, s_i = self.disturbance.interval(
-                self.episodes[i], self._rngs[i], self.t[i], h, n_sub, s
+        dt, t, episodes, rngs = self.dt, self.t, self.episodes, self._rngs
+        for r, i in enumerate(rows.tolist()):  # each row draws from its own generator, in order
+            rng = rngs[i]
+            _, s_i = self.disturbance.interval_into(
+                episodes[i], rng, t[i], dt[i] / n_sub, n_sub, s, acc[r]
             )
-            if a_i is not None:
-                acc[r] = a_i
             if s_i is not None:
                 sun[r], has_sun = s_i, True
-            noise[r] = self._rngs[i].standard_normal(3)
-        self.reason[rows] = 0
+            rng.standard_normal(out=noise[r])
         step_rows(
-            rows, self.truth, self.est, self.cov, dv, self.dt, n_sub, s.mu, acc,
-            sun if has_sun else _NO_SUN, noise, cfg.navigation, self.ekf._prm,
-            self._meas, self.model._packed, self._weights, _STEP_TOL, _MAX_ITER,
-            self._nuc, self.chi, self.nu, self.echi, self.enu, self.point, self.epoint,
-            self._dist, self.nis, self.nees, self.reason, cfg.observation == "estimate",
+            rows, a, *self._state, acc, sun if has_sun else _NO_SUN, noise, n_sub, *self._flags,
+            self.ekf._prm, self._prm, self.model._packed,
         )  # fmt: skip
-        self._set_distance(rows)
-        self.t[rows] += self.dt[rows]
-        self.steps[rows] += 1
-        return self._score()
-
-    def _score(self):
-        """Termination, reward and observations of every row (one kernel call)."""
-        src = self.truth if self.config.observation == "truth" else self.est
-        score_observe(
-            self.truth, src, self.cov, self.chi, self.echi, self.enu, self.epoint, self.distance, self.last_dv,
-            self.steps, self.max_steps, self.reason, self.dt, self._score_prm, self._obs, self._reward,
-            self._terminated, self._truncated,
-        )  # fmt: skip
-        return self._reward.copy(), self._terminated.copy(), self._truncated.copy()
+        return self._F[:, K.F_REWARD].copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
 
     # ------------------------------------------------------------ observations
     def observations(self) -> np.ndarray:
         """(N, OBS_SIZE) float32 observations (see the env manual), as of the last step or reset."""
         return self._obs.astype(np.float32)
 
-    def infos(self, rows) -> dict:
-        """``info`` entries of ``rows`` as arrays (one entry per row; see the env manual)."""
-        s = self.system
-        info = {
-            "true_state": self.truth[rows].copy(),
-            "estimate": self.est[rows, :6].copy(),
-            "covariance": self.cov[rows, :6, :6].copy(),
-            "chi": self.chi[rows].copy(),
-            "nu": self.nu[rows].copy(),
-            "distance_km": s.to_km(self.distance[rows]),
-            "position_distance_km": s.to_km(self._dist[rows, 0]),
-            "velocity_distance_mps": s.to_mps(self._dist[rows, 1]),
-            "dv_mps": s.to_mps(self.last_dv[rows]),
-            "dv_total_mps": s.to_mps(self.dv_total[rows]),
-            "time_days": s.to_days(self.t[rows]),
-            "nees": self.nees[rows].copy(),
-            "nis": self.nis[rows].copy(),
-            "termination": np.array(TERMINATION_REASONS, dtype=object)[self.reason[rows]],
-        }
+    def _info_spec(self):
+        """The ``info`` entries as columns of one block: [(key, first column, shape per row)],
+        the columns of F (or, past its width, of the flattened covariance) and their unit factors.
+        """
+        s, k, width = self.system, self.n_est, self._F.shape[1]
+        km, mps, days = s.length_unit_km, s.velocity_unit_kms * 1e3, s.time_unit_days
+
+        def cov_cols(a, b):
+            return [width + i * k + j for i in range(a, b) for j in range(a, b)]
+
+        entries = [
+            ("true_state", list(range(6)), (6,), 1.0),
+            ("estimate", list(range(K.F_EST, K.F_EST + 6)), (6,), 1.0),
+            ("covariance", cov_cols(0, 6), (6, 6), 1.0),
+            ("chi", [K.F_CHI], (), 1.0),
+            ("nu", [K.F_NU], (), 1.0),
+            ("distance_km", [K.F_DIST], (), km),
+            ("position_distance_km", [K.F_DR], (), km),
+            ("velocity_distance_mps", [K.F_DV], (), mps),
+            ("dv_mps", [K.F_LAST_DV], (), mps),
+            ("dv_total_mps", [K.F_DV_TOTAL], (), mps),
+            ("time_days", [K.F_T], (), days),
+            ("nees", [K.F_NEES], (), 1.0),
+            ("nis", [K.F_NIS], (), 1.0),
+        ]
         if self.config.estimate_bias:
-            info["bias_estimate"] = self.est[rows, 6:9].copy()
-            info["bias_covariance"] = self.cov[rows, 6:9, 6:9].copy()
+            entries += [
+                ("bias_estimate", list(range(K.F_EST + 6, K.F_EST + 9)), (3,), 1.0),
+                ("bias_covariance", cov_cols(6, 9), (3, 3), 1.0),
+            ]
+        layout, cols, scale = [], [], []
+        for key, c, shape, factor in entries:
+            layout.append((key, len(cols), shape))
+            cols += c
+            scale += [factor] * len(c)
+        return layout, np.array(cols, dtype=np.int64), np.array(scale)
+
+    def _info_block(self) -> np.ndarray:
+        block = np.empty((self.n, self._info_cols.size))
+        gather(self._F, self.cov, self._info_cols, self._info_scale, block)
+        return block
+
+    def infos(self) -> dict:
+        """``info`` entries of every row as arrays (one entry per row; see the env manual)."""
+        block = self._info_block()
+        n = self.n
+        info = {
+            key: block[:, c] if not shape else block[:, c : c + math.prod(shape)].reshape(n, *shape)
+            for key, c, shape in self._info_layout
+        }
+        info["termination"] = _REASONS[self.reason]
         return info
 
     def info_row(self, i: int) -> dict:
         """``info`` of row i (the single env's): numpy scalars and arrays."""
-        return {key: value[0] for key, value in self.infos(np.array([i])).items()}
+        b = self._info_block()[i]
+        info = {
+            key: b[c] if not shape else b[c : c + math.prod(shape)].reshape(shape)
+            for key, c, shape in self._info_layout
+        }
+        info["termination"] = TERMINATION_REASONS[self.reason[i]]
+        return info

@@ -1,26 +1,64 @@
-"""The environment's step as one numba kernel per batch: truth, filter, projections, NEES.
+"""The environment's step and reset as one numba kernel per batch: truth, filter, projections, score.
 
 Each row runs the same per-row function whether the batch holds 1 or 64 rows (rows are spread over
 threads in blocks for large batches), so results do not depend on the batch. The pieces are the
 project's own kernels: :func:`lunar_gym.dynamics._rk4_core` (truth), the EKF and measurement kernels
 of :mod:`lunar_gym.navigation`, and the family model's projection (:mod:`lunar_gym.family_model`).
+
+The simulator's per-row state lives in a few arrays, so that a kernel call unpacks few arguments:
+
+* ``F`` (N, F_EST + n_est) float64, columns named by the ``F_*`` constants below (the estimate
+  last, 6 or 9 states), and ``cov`` (N, n_est, n_est);
+* ``I`` (N, 3) int64: step count, step limit, termination reason (``I_*``);
+* ``obs`` (N, 19) float64 and ``done`` (N, 2) bool: terminated, truncated;
+* ``prm`` (P_SIZE,) float64, the constants named by ``P_*`` (built once per simulator).
 """
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 import numpy as np
 
 from lunar_gym.dynamics import _rk4_core
-from lunar_gym.family_model import _project_rows
-from lunar_gym.navigation import _MODE_STEP, _ekf_one, _measure_batch
+from lunar_gym.family_model import (
+    _distances,
+    _evaluate_point,
+    _piece_of,
+    _project_one,
+    _scratch,
+    _wrap,
+)
+from lunar_gym.navigation import _MODE_STEP, _MODE_UPDATE, _ekf_one, _measure_batch
 
-__all__ = ["step_rows", "nu_coefficients"]
+__all__ = ["step_rows", "reset_rows", "gather", "nu_coefficients"]
 
 #: Rows per block of the parallel kernel; smaller batches run serially.
 BLOCK = 4
+
+# columns of F
+F_TRUTH, F_POINT, F_EPOINT = 0, 6, 12  # true state, its family point, the estimate's family point
+F_CHI, F_NU, F_ECHI, F_ENU = 18, 19, 20, 21  # (chi, nu) of the truth's and the estimate's points
+F_DT, F_T = 22, 23  # control interval and time, TU
+F_DR, F_DV, F_DIST = 24, 25, 26  # position, velocity and state-space distance to the family
+F_LAST_DV, F_DV_TOTAL, F_NIS, F_NEES, F_REWARD = 27, 28, 29, 30, 31
+F_EST = 32
+# columns of I
+I_STEPS, I_MAX_STEPS, I_REASON = 0, 1, 2
+# entries of prm
+P_MU, P_DV_MAX = 0, 1
+P_OBSERVER, P_RANGE_SIGMA, P_LOS_SIGMA = 2, 5, 6
+P_WEIGHTS = 7  # 6: the projection's metric
+P_NUC = 13  # 4: nu_coefficients
+P_TOL, P_MAX_ITER = 17, 18  # the projection's Newton controls
+P_SQRT_P0, P_POS_SIGMA, P_VEL_SIGMA = 19, 20, 21  # initial estimate and dispersion sigmas
+P_SCORE = 22  # 17: see score_observe
+P_SIZE = P_SCORE + 17
+# columns of the reset draws
+D_CHI, D_NU, D_DT, D_DISP, D_EST, D_NOISE = 0, 1, 2, 3, 9, 15
+D_SIZE = 18
 
 
 def nu_coefficients(kind: str, libration_x: float, moon_x: float, branch) -> np.ndarray:
@@ -62,134 +100,242 @@ def _nees6(e, P, work):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _project_one_row(model, x, w, tol, max_iter, chi0, nuc, start, cn, piece, pt, dd, conv):
-    """Project the state x (1, 6) from (chi0, its own nu); results in cn, pt, dd."""
-    start[0, 0] = chi0
-    start[0, 1] = _nu(x[0], nuc)
-    _project_rows(model, x, w, start, tol, max_iter, 0, 1, cn, piece, pt, dd, conv)
+def _project_row(F, i, x, c_point, c_chi, model, ws):
+    """Project the state x (6) from (F[i, c_chi], its own nu); returns its two distances.
+
+    Writes the point found to F[i, c_point : c_point + 6] and its (chi, nu) to F[i, c_chi : c_chi +
+    2]; ``ws`` is the thread's :data:`_Workspace`.
+    """
+    chi, nu, _, _, _ = _project_one(
+        model, x, ws.w, F[i, c_chi], _wrap(_nu(x, ws.nuc)), ws.tol, ws.max_iter, ws.family
+    )
+    F[i, c_chi] = chi
+    F[i, c_chi + 1] = nu
+    res = ws.family[7]
+    for k in range(6):
+        F[i, c_point + k] = res[0, k]
+    return _distances(x, res)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _rows(
-    r0, r1, rows, truth, est, cov, dv, dt, nsub, mu, acc, sun, noise, nav, prm, meas, model, w,
-    tol, max_iter, nuc, chi, nu, echi, enu, point, epoint, dist, nis, nees, status, project_est,
-):  # fmt: skip
-    """Rows r0 <= r < r1 of ``rows``: impulse, truth, measurement and EKF, projections, NEES.
+def _project_truth(F, i, model, ws):
+    """The truth's family point, (chi, nu) and distances of row i."""
+    x = ws.x
+    for k in range(6):
+        x[k] = F[i, F_TRUTH + k]
+    dr, dv = _project_row(F, i, x, F_POINT, F_CHI, model, ws)
+    vw = ws.w[3]
+    F[i, F_DR], F[i, F_DV] = dr, dv
+    F[i, F_DIST] = math.sqrt(dr * dr + (vw * dv) * (vw * dv))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _filter_row(F, i, cov, noise, r, mode, h, nsub, nav, project_est, ekf_prm, model, ws):
+    """Measurement, filter (``mode``), NEES and the estimate's family point of row i.
+
+    Returns False, leaving the estimate as it was, when the filter fails.
+    """
+    x, xe, Pe, xo, Po, z, xt, e = ws.x, ws.xe, ws.Pe, ws.xo, ws.Po, ws.z, ws.xt, ws.e
+    n = cov.shape[1]
+    if nav:
+        for k in range(6):
+            xt[0, k] = F[i, F_TRUTH + k]
+        o = ws.meas
+        if _measure_batch(xt, noise[r : r + 1], o[:3], o[3], o[4], z) >= 0:
+            return False
+        for a in range(n):
+            xe[a] = F[i, F_EST + a]
+            for b in range(n):
+                Pe[a, b] = cov[i, a, b]
+        code, q = _ekf_one(xe, Pe, z[0], ekf_prm, h, nsub, mode, xo, Po)
+        if code != 0:
+            return False
+        F[i, F_NIS] = q
+        for a in range(n):
+            F[i, F_EST + a] = xo[a]
+            for b in range(n):
+                cov[i, a, b] = Po[a, b]
+        for k in range(6):
+            e[k] = xo[k] - xt[0, k]
+        F[i, F_NEES] = _nees6(e, Po, ws.work)
+    else:
+        for k in range(6):
+            F[i, F_EST + k] = F[i, F_TRUTH + k]
+    if project_est:
+        for k in range(6):
+            x[k] = F[i, F_EST + k]
+        _project_row(F, i, x, F_EPOINT, F_ECHI, model, ws)
+    else:
+        for k in range(6):
+            F[i, F_EPOINT + k] = F[i, F_POINT + k]
+        F[i, F_ECHI], F[i, F_ENU] = F[i, F_CHI], F[i, F_NU]
+    return True
+
+
+#: One thread's scratch arrays, and the constants its rows read (views of prm, made once).
+_Workspace = namedtuple(
+    "_Workspace",
+    "x xe Pe xo Po z xt e work family w nuc meas tol max_iter",
+)
+
+
+@numba.njit(cache=True)
+def _workspace(model, n, prm):
+    return _Workspace(
+        np.empty(6),  # a state to project
+        np.empty(n),  # the filter's input and output
+        np.empty((n, n)),
+        np.empty(n),
+        np.empty((n, n)),
+        np.empty((1, 4)),  # measurement, and the truth it is taken from
+        np.empty((1, 6)),
+        np.empty(6),  # estimation error and the NEES's Cholesky factor
+        np.empty((6, 6)),
+        _scratch(model),  # the family model's
+        prm[P_WEIGHTS : P_WEIGHTS + 6],
+        prm[P_NUC : P_NUC + 4],
+        prm[P_OBSERVER : P_LOS_SIGMA + 1],
+        prm[P_TOL],
+        np.int64(prm[P_MAX_ITER]),
+    )
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _step_block(r0, r1, rows, actions, F, I, cov, acc, sun, noise, nsub, nav, project_est,
+                ekf_prm, prm, model):  # fmt: skip
+    """Rows r0 <= r < r1 of ``rows``: impulse, truth, projection, measurement and EKF, projection.
 
     A row whose truth cannot be propagated (it reached a primary) keeps its pre-step state and is
-    marked diverged (status 4); so is a row whose filter step fails. The truth is projected in
+    marked diverged (reason 4); so is a row whose filter step fails. The truth is projected in
     every case, so the distance reported is always that of the state reported.
     """
-    n = est.shape[1]
+    ws = _workspace(model, cov.shape[1], prm)
+    x0 = np.empty(6)
     x_new = np.empty(6)
-    xo = np.empty(n)
-    Po = np.empty((n, n))
-    z = np.empty((1, 4))
-    start = np.empty((1, 2))
-    cn = np.empty((1, 2))
-    piece = np.empty(1, dtype=np.int64)
-    pt = np.empty((1, 6))
-    dd = np.empty((1, 2))
-    conv = np.empty(1, dtype=np.bool_)
-    work = np.empty((6, 6))
-    e = np.empty(6)
-    xe = np.empty((1, 6))
+    dv = np.empty(3)
+    dv_max, mu = prm[P_DV_MAX], prm[P_MU]
     for r in range(r0, r1):
         i = rows[r]
+        I[i, I_REASON] = 0
         for k in range(3):
-            truth[i, 3 + k] += dv[r, k]
-        h = dt[i] / nsub
+            dv[k] = min(max(actions[i, k], -1.0), 1.0) * dv_max
+        F[i, F_LAST_DV] = math.sqrt(dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])
+        F[i, F_DV_TOTAL] += F[i, F_LAST_DV]
+        for k in range(3):
+            F[i, F_TRUTH + 3 + k] += dv[k]
+        for k in range(6):
+            x0[k] = F[i, F_TRUTH + k]
+        h = F[i, F_DT] / nsub
         if sun.shape[0] == 0:
-            _rk4_core(truth[i], h, nsub, mu, acc[r], None, x_new)
+            _rk4_core(x0, h, nsub, mu, acc[r], None, x_new)
         else:
-            _rk4_core(truth[i], h, nsub, mu, acc[r], sun[r], x_new)
+            _rk4_core(x0, h, nsub, mu, acc[r], sun[r], x_new)
         ok = True
         for k in range(6):
             ok = ok and math.isfinite(x_new[k])
         if ok:
             for k in range(6):
-                truth[i, k] = x_new[k]
+                F[i, F_TRUTH + k] = x_new[k]
             for k in range(3):
-                est[i, 3 + k] += dv[r, k]
+                F[i, F_EST + 3 + k] += dv[k]
         else:  # reached a primary within the interval: undo the impulse, keep the state, end
             for k in range(3):
-                truth[i, 3 + k] -= dv[r, k]
-            status[i] = 4
-        _project_one_row(model, truth[i : i + 1], w, tol, max_iter, chi[i], nuc, start, cn,
-                         piece, pt, dd, conv)  # fmt: skip
-        chi[i], nu[i] = cn[0, 0], cn[0, 1]
-        dist[i, 0], dist[i, 1] = dd[0, 0], dd[0, 1]
-        for k in range(6):
-            point[i, k] = pt[0, k]
-        if not ok:
-            continue
-        if nav:
-            bad = _measure_batch(truth[i : i + 1], noise[r : r + 1], meas[:3], meas[3], meas[4], z)
-            code, q = (
-                (1, 0.0) if bad >= 0
-                else _ekf_one(est[i], cov[i], z[0], prm, h, nsub, _MODE_STEP, xo, Po)
-            )  # fmt: skip
-            if code != 0:  # the filter failed (not the truth): the episode ends as diverged
-                status[i] = 4
-                continue
-            nis[i] = q
-            for a in range(n):
-                est[i, a] = xo[a]
-                for b in range(n):
-                    cov[i, a, b] = Po[a, b]
-            for k in range(6):
-                e[k] = est[i, k] - truth[i, k]
-            nees[i] = _nees6(e, cov[i], work)
-        else:
-            for k in range(6):
-                est[i, k] = truth[i, k]
-        if project_est:
-            for k in range(6):
-                xe[0, k] = est[i, k]
-            _project_one_row(model, xe, w, tol, max_iter, echi[i], nuc, start, cn, piece, pt, dd,
-                             conv)  # fmt: skip
-            echi[i], enu[i] = cn[0, 0], cn[0, 1]
-            for k in range(6):
-                epoint[i, k] = pt[0, k]
-        else:
-            echi[i], enu[i] = chi[i], nu[i]
-            for k in range(6):
-                epoint[i, k] = point[i, k]
+                F[i, F_TRUTH + 3 + k] -= dv[k]
+            I[i, I_REASON] = 4
+        _project_truth(F, i, model, ws)
+        if ok and not _filter_row(F, i, cov, noise, r, _MODE_STEP, h, nsub, nav, project_est,
+                                  ekf_prm, model, ws):  # fmt: skip
+            I[i, I_REASON] = 4  # the filter failed (not the truth): the episode ends as diverged
+        F[i, F_T] += F[i, F_DT]
+        I[i, I_STEPS] += 1
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _step_serial(rows, actions, F, I, cov, obs, done, acc, sun, noise, nsub, nav, project_est,
+                 observe_truth, ekf_prm, prm, model):  # fmt: skip
+    _step_block(0, rows.shape[0], rows, actions, F, I, cov, acc, sun, noise, nsub, nav,
+                project_est, ekf_prm, prm, model)  # fmt: skip
+    score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
-def _rows_parallel(
-    rows, truth, est, cov, dv, dt, nsub, mu, acc, sun, noise, nav, prm, meas, model, w, tol,
-    max_iter, nuc, chi, nu, echi, enu, point, epoint, dist, nis, nees, status, project_est,
-):  # fmt: skip
+def _step_parallel(rows, actions, F, I, cov, obs, done, acc, sun, noise, nsub, nav, project_est,
+                   observe_truth, ekf_prm, prm, model):  # fmt: skip
     m = rows.shape[0]
     for b in numba.prange((m + BLOCK - 1) // BLOCK):
-        _rows(
-            b * BLOCK, min(m, (b + 1) * BLOCK), rows, truth, est, cov, dv, dt, nsub, mu, acc, sun,
-            noise, nav, prm, meas, model, w, tol, max_iter, nuc, chi, nu, echi, enu, point, epoint,
-            dist, nis, nees, status, project_est,
-        )  # fmt: skip
+        _step_block(b * BLOCK, min(m, (b + 1) * BLOCK), rows, actions, F, I, cov, acc, sun, noise,
+                    nsub, nav, project_est, ekf_prm, prm, model)  # fmt: skip
+    score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
 
 
 def step_rows(rows, *args) -> None:
-    """Advance ``rows`` in place (see :class:`lunar_gym.envs.core.Simulator`)."""
+    """Advance ``rows`` in place and score every row (see :class:`lunar_gym.envs.core.Simulator`)."""
     if rows.shape[0] <= BLOCK:
-        _rows(0, rows.shape[0], rows, *args)
+        _step_serial(rows, *args)
     else:
-        _rows_parallel(rows, *args)
+        _step_parallel(rows, *args)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def reset_rows(rows, draws, F, I, cov, obs, done, p0, max_steps, nsub, nav, project_est,
+               observe_truth, ekf_prm, prm, model):  # fmt: skip
+    """Start episodes in ``rows`` from their draws (k, D_SIZE), then score every row.
+
+    Row r of ``draws`` holds chi, nu and the control interval, the dispersion (6 normals), and,
+    with ``nav``, the initial estimate error (6 normals) and the first measurement's noise (3). The
+    estimate is truth + sqrt(p0) * error with covariance ``p0`` (n_est x n_est), updated with that
+    measurement. Returns the first row whose filter update failed, or -1.
+    """
+    ws = _workspace(model, cov.shape[1], prm)
+    n = cov.shape[1]
+    scratch = ws.family
+    res = scratch[7]
+    noise = draws[:, D_NOISE : D_NOISE + 3]
+    failed = -1
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        chi, nu = draws[r, D_CHI], draws[r, D_NU]
+        _evaluate_point(model, _piece_of(model[0], chi), chi, _wrap(nu), 0, scratch, 6)
+        for k in range(3):
+            F[i, F_TRUTH + k] = res[0, k] + prm[P_POS_SIGMA] * draws[r, D_DISP + k]
+            F[i, F_TRUTH + 3 + k] = res[0, 3 + k] + prm[P_VEL_SIGMA] * draws[r, D_DISP + 3 + k]
+        F[i, F_DT] = draws[r, D_DT]
+        F[i, F_T] = 0.0
+        F[i, F_CHI] = F[i, F_ECHI] = chi
+        F[i, F_NU] = F[i, F_ENU] = nu
+        F[i, F_DV_TOTAL] = F[i, F_LAST_DV] = 0.0
+        I[i, I_STEPS] = 0
+        I[i, I_MAX_STEPS] = max_steps
+        I[i, I_REASON] = 0
+        for a in range(n):
+            F[i, F_EST + a] = 0.0
+            for b in range(n):
+                cov[i, a, b] = p0[a, b] if nav else 0.0
+        if nav:
+            for k in range(6):
+                F[i, F_EST + k] = F[i, F_TRUTH + k] + prm[P_SQRT_P0] * draws[r, D_EST + k]
+        F[i, F_NIS] = 0.0
+        F[i, F_NEES] = 0.0
+        _project_truth(F, i, model, ws)
+        if not _filter_row(F, i, cov, noise, r, _MODE_UPDATE, 0.0, nsub, nav, project_est,
+                           ekf_prm, model, ws):  # fmt: skip
+            failed = i if failed < 0 else failed
+    score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
+    for r in range(rows.shape[0]):
+        I[rows[r], I_REASON] = 0  # a new episode has not ended, wherever it starts
+    return failed
 
 
 @numba.njit(cache=True)
-def score_observe(truth, src, cov, chi, echi, enu, epoint, dist, last_dv, steps, max_steps, reason,
-                  dt, prm, obs, reward, terminated, truncated):  # fmt: skip
-    """Termination, reward and the float32 observation of every row (see the env manual).
+def score_observe(F, I, cov, obs, done, observe_truth, prm):
+    """Termination, reward and the observation of every row (see the env manual).
 
-    Termination looks at ``truth``; ``src`` is what the observation is built from (estimate or
-    truth); ``prm`` holds, in order: the
+    Termination looks at the truth; the observation is built from the estimate, or from the truth
+    with ``observe_truth``. ``prm`` holds, in order: the
     Moon's and the Earth's x and radii (LU), chi_lo, chi_hi, the tube radius and distance scale (LU),
     the dV weight and scale (VU), x_L, the four observation scales, 1.0 when the covariance is to
     be reported (0.0 with the truth or without navigation) and the nominal control interval (TU; the
-    mean member period / impulses per revolution) that ``dt``, each row's interval, is relative to.
+    mean member period / impulses per revolution) that each row's interval is relative to.
     """
     moon_x, moon_r, earth_x, earth_r = prm[0], prm[1], prm[2], prm[3]
     lo, hi, tube, dscale, w_dv, dvscale, xl = (
@@ -202,40 +348,63 @@ def score_observe(truth, src, cov, chi, echi, enu, epoint, dist, last_dv, steps,
         prm[10],
     )
     s0, s1, s2, s3, with_cov, dt_ref = prm[11], prm[12], prm[13], prm[14], prm[15], prm[16]
-    for i in range(src.shape[0]):
-        d = dist[i]
-        x, y, z = truth[i, 0], truth[i, 1], truth[i, 2]
-        if reason[i] == 0:
+    src = F_TRUTH if observe_truth else F_EST
+    for i in range(F.shape[0]):
+        d = F[i, F_DIST]
+        x, y, z = F[i, F_TRUTH], F[i, F_TRUTH + 1], F[i, F_TRUTH + 2]
+        chi = F[i, F_CHI]
+        steps, max_steps = I[i, I_STEPS], I[i, I_MAX_STEPS]
+        if I[i, I_REASON] == 0:
             if d > tube:
-                reason[i] = 1
+                I[i, I_REASON] = 1
             else:
                 rm = math.sqrt((x - moon_x) ** 2 + y * y + z * z)
                 re = math.sqrt((x - earth_x) ** 2 + y * y + z * z)
                 if rm < moon_r or re < earth_r:
-                    reason[i] = 2
-                elif (chi[i] <= lo or chi[i] >= hi) and d > 0.05 * tube:
-                    reason[i] = 3
-        terminated[i] = reason[i] > 0
-        truncated[i] = reason[i] == 0 and steps[i] >= max_steps[i]
-        r = -((d / dscale) ** 2) - w_dv * last_dv[i] / dvscale
-        if terminated[i]:
-            r -= (tube / dscale) ** 2 * (max(max_steps[i] - steps[i], 0) + 1)
-        reward[i] = r
-        obs[i, 0] = (src[i, 0] - xl) / s0
-        obs[i, 1] = src[i, 1] / s0
-        obs[i, 2] = src[i, 2] / s0
+                    I[i, I_REASON] = 2
+                elif (chi <= lo or chi >= hi) and d > 0.05 * tube:
+                    I[i, I_REASON] = 3
+        terminated = I[i, I_REASON] > 0
+        done[i, 0] = terminated
+        done[i, 1] = not terminated and steps >= max_steps
+        r = -((d / dscale) ** 2) - w_dv * F[i, F_LAST_DV] / dvscale
+        if terminated:
+            r -= (tube / dscale) ** 2 * (max(max_steps - steps, 0) + 1)
+        F[i, F_REWARD] = r
+        obs[i, 0] = (F[i, src] - xl) / s0
+        obs[i, 1] = F[i, src + 1] / s0
+        obs[i, 2] = F[i, src + 2] / s0
         for k in range(3):
-            obs[i, 3 + k] = src[i, 3 + k] / s1
-            obs[i, 6 + k] = (src[i, k] - epoint[i, k]) / s2
-            obs[i, 9 + k] = (src[i, 3 + k] - epoint[i, 3 + k]) / s3
-        obs[i, 12] = 2.0 * (echi[i] - lo) / (hi - lo) - 1.0
-        obs[i, 13] = math.cos(enu[i])
-        obs[i, 14] = math.sin(enu[i])
+            obs[i, 3 + k] = F[i, src + 3 + k] / s1
+            obs[i, 6 + k] = (F[i, src + k] - F[i, F_EPOINT + k]) / s2
+            obs[i, 9 + k] = (F[i, src + 3 + k] - F[i, F_EPOINT + 3 + k]) / s3
+        obs[i, 12] = 2.0 * (F[i, F_ECHI] - lo) / (hi - lo) - 1.0
+        obs[i, 13] = math.cos(F[i, F_ENU])
+        obs[i, 14] = math.sin(F[i, F_ENU])
         if with_cov > 0.0:
             obs[i, 15] = math.sqrt((cov[i, 0, 0] + cov[i, 1, 1] + cov[i, 2, 2]) / 3.0) / s2
             obs[i, 16] = math.sqrt((cov[i, 3, 3] + cov[i, 4, 4] + cov[i, 5, 5]) / 3.0) / s3
         else:
             obs[i, 15] = 0.0
             obs[i, 16] = 0.0
-        obs[i, 17] = 2.0 * steps[i] / max_steps[i] - 1.0
-        obs[i, 18] = dt[i] / dt_ref - 1.0
+        obs[i, 17] = 2.0 * steps / max_steps - 1.0
+        obs[i, 18] = F[i, F_DT] / dt_ref - 1.0
+
+
+@numba.njit(cache=True)
+def gather(F, cov, cols, scale, out):
+    """out[i, c] = scale[c] * (F[i, cols[c]], or cov[i].flat[cols[c] - F.shape[1]] past F's columns).
+
+    Builds the ``info`` entries of every row in one block.
+    """
+    width = F.shape[1]
+    n = cov.shape[1]
+    for i in range(F.shape[0]):
+        for c in range(cols.shape[0]):
+            j = cols[c]
+            if j < width:
+                v = F[i, j]
+            else:
+                q = j - width
+                v = cov[i, q // n, q % n]
+            out[i, c] = v * scale[c]

@@ -82,7 +82,7 @@ class FamilyKeepingVectorEnv(VectorEnv):
         self._sim.reset_rows(range(self.num_envs), self._rngs)
         self._needs_reset[:] = False
         self._started = True
-        return self._sim.observations(), self._infos(np.arange(self.num_envs))
+        return self._sim.observations(), self._infos()
 
     def step(self, actions):
         if not self._started:
@@ -100,7 +100,7 @@ class FamilyKeepingVectorEnv(VectorEnv):
             reward[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
-        infos = self._infos(np.arange(self.num_envs))
+        infos = self._infos()
         done = terminated | truncated
         if done.any():
             infos["is_success"] = truncated.copy()
@@ -108,8 +108,11 @@ class FamilyKeepingVectorEnv(VectorEnv):
         self._needs_reset = done
         return sim.observations(), reward, terminated, truncated, infos
 
-    def _infos(self, rows) -> dict:
-        out = self._sim.infos(rows)
-        for key in list(out):
-            out["_" + key] = np.ones(len(rows), dtype=bool)
+    def _infos(self) -> dict:
+        out = self._sim.infos()
+        masks = np.ones(
+            (len(out), self.num_envs), dtype=bool
+        )  # every entry is set in every sub-env
+        for key, mask in zip(list(out), masks, strict=True):
+            out["_" + key] = mask
         return out

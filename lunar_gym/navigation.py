@@ -222,8 +222,10 @@ def _substep_stm(x, h, mu, ex, ey, ez, phi):
     x[3] = x3 + h6 * (a3 + 2.0 * (b3 + c3) + d3)
     x[4] = x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4)
     x[5] = x5 + h6 * (a5 + 2.0 * (b5 + c5) + d5)
-    # each column p: k = A p + f, A = [[0, I], [U, 2 Omega]] at the stage, f the unit forcing
-    for j in range(9):
+    # each column p: k = A p + f, A = [[0, I], [U, 2 Omega]] at the stage, f the unit forcing. The
+    # columns are independent, so LLVM runs four at a time in SIMD registers -- but only with a
+    # trip count it does not know at compile time (it leaves known counts below 16 scalar).
+    for j in range(phi.shape[1]):
         p0, p1, p2 = _SENS_INIT[0, j], _SENS_INIT[1, j], _SENS_INIT[2, j]
         p3, p4, p5 = _SENS_INIT[3, j], _SENS_INIT[4, j], _SENS_INIT[5, j]
         f3, f4, f5 = _SENS_INIT[6, j], _SENS_INIT[7, j], _SENS_INIT[8, j]
@@ -416,7 +418,9 @@ def _ekf_one(x, P, z, prm, h, nsub, mode, xo, Po):
             Po[i, j] = P[i, j]
     nis = 0.0
     if mode & _MODE_PREDICT:
-        phi = np.empty((6, 9))
+        # (6, 9), the count computed from n (>= 1) so that the compiler cannot see it and
+        # vectorises _substep_stm's column loop
+        phi = np.empty((6, 6 + 3 * (n > 0)))
         T = np.empty((6, 9))
         _predict(xo, Po, n, prm, h, nsub, phi, T)
     if mode & _MODE_UPDATE:

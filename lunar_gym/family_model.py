@@ -218,31 +218,36 @@ def _scratch(model):
 def _fourier_sums(coef, j, trig, dtrig, d2trig, nf, width, order, g):
     """g[m, q] = sum_f u_m[f] coef[j, f, q] for q < width, u_0..2 = trig, d/dnu, d2/dnu2 (m <= order).
 
-    The loop over q is elementwise (no reduction), so it vectorises without reassociation and every
-    caller gets the same bits whatever the order.
+    The loops over q are elementwise (no reduction), so they vectorise without reassociation and
+    every caller gets the same bits whatever the order. Four harmonics are added per pass over g
+    (in the order of f, so the sums are those of one harmonic per pass) to halve its loads and
+    stores.
     """
     for m in range(order + 1):
         for q in range(width):
             g[m, q] = 0.0
-    for f in range(nf):
-        u0 = trig[f]
-        if order == 0:
-            for q in range(width):
-                g[0, q] += u0 * coef[j, f, q]
-        elif order == 1:
-            u1 = dtrig[f]
-            for q in range(width):
-                c = coef[j, f, q]
-                g[0, q] += u0 * c
-                g[1, q] += u1 * c
-        else:
-            u1 = dtrig[f]
-            u2 = d2trig[f]
-            for q in range(width):
-                c = coef[j, f, q]
-                g[0, q] += u0 * c
-                g[1, q] += u1 * c
-                g[2, q] += u2 * c
+    nf4 = nf - nf % 4
+    for f in range(0, nf4, 4):
+        a0, a1, a2, a3 = trig[f], trig[f + 1], trig[f + 2], trig[f + 3]
+        if order >= 1:
+            b0, b1, b2, b3 = dtrig[f], dtrig[f + 1], dtrig[f + 2], dtrig[f + 3]
+        if order == 2:
+            e0, e1, e2, e3 = d2trig[f], d2trig[f + 1], d2trig[f + 2], d2trig[f + 3]
+        for q in range(width):  # the order tests are hoisted out of the loop by the compiler
+            c0, c1, c2, c3 = coef[j, f, q], coef[j, f + 1, q], coef[j, f + 2, q], coef[j, f + 3, q]
+            g[0, q] = g[0, q] + a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3
+            if order >= 1:
+                g[1, q] = g[1, q] + b0 * c0 + b1 * c1 + b2 * c2 + b3 * c3
+            if order == 2:
+                g[2, q] = g[2, q] + e0 * c0 + e1 * c1 + e2 * c2 + e3 * c3
+    for f in range(nf4, nf):
+        for q in range(width):
+            c = coef[j, f, q]
+            g[0, q] += trig[f] * c
+            if order >= 1:
+                g[1, q] += dtrig[f] * c
+            if order == 2:
+                g[2, q] += d2trig[f] * c
 
 
 @numba.njit(cache=True, inline="always")

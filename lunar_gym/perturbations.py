@@ -207,6 +207,13 @@ class Disturbance:
             raise ValueError("at most one SunGravity component")
         object.__setattr__(self, "components", comps)
 
+    @property
+    def white_sigma(self) -> float | None:
+        """sigma when this is white acceleration alone, else None: an interval's draws are then
+        just the (n, 3) standard normals that :meth:`interval` scales by sigma."""
+        comps = self.components
+        return comps[0].sigma if len(comps) == 1 and type(comps[0]) is WhiteAcceleration else None
+
     def filter_sigma(self, system: CR3BPSystem) -> float:
         """White-acceleration sigma (LU/TU^2) a filter should assume for this disturbance."""
         return math.sqrt(sum(c.filter_sigma(system) ** 2 for c in self.components))

@@ -298,3 +298,17 @@ def test_kernel_helpers_agree_with_their_reference_implementations():
     ref = nees(e, P, np.zeros((5, 6)))
     got = [_nees6(e[i], P[i], np.empty((6, 6))) for i in range(5)]
     assert np.allclose(got, ref, rtol=1e-12)
+
+
+def test_white_noise_draws_as_the_general_disturbance_path():
+    """White acceleration alone draws a row's accelerations and noise in one call: the same bits."""
+    from lunar_gym.perturbations import Disturbance, WhiteAcceleration
+
+    class White(WhiteAcceleration):  # not exactly WhiteAcceleration: takes the general path
+        pass
+
+    fast, general = (Disturbance((c(1e-3),)) for c in (WhiteAcceleration, White))
+    assert fast.white_sigma == 1e-3 and general.white_sigma is None
+    a, info_a = _rollout(gym.make("lunar_gym/L2Halo-v0", disturbance=fast, **FAST), seed=5)
+    b, info_b = _rollout(gym.make("lunar_gym/L2Halo-v0", disturbance=general, **FAST), seed=5)
+    assert np.array_equal(a, b) and np.array_equal(info_a["true_state"], info_b["true_state"])

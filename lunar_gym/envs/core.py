@@ -235,10 +235,10 @@ class Simulator:
         self._done = np.zeros((n, 2), dtype=bool)
         self._state = (self._F, self._I, self.cov, self._obs, self._done)  # as the kernels take it
         self.episodes: list = [None] * n
-        # per-step inputs, filled row by row from each row's generator
-        self._acc = np.zeros((n, self.config.substeps, 3))
+        # per-step inputs, filled row by row from each row's generator: the held accelerations of
+        # the substeps, then the measurement noise, which a row draws in this order
+        self._inputs = np.zeros((n, 3 * self.config.substeps + 3))
         self._sun = np.zeros((n, 4))
-        self._noise = np.zeros((n, 3))
         self._all_rows = np.arange(n)
         self._info_layout, self._info_cols, self._info_scale = self._info_spec()
 
@@ -280,17 +280,25 @@ class Simulator:
         a = np.ascontiguousarray(actions, dtype=np.float64).reshape(self.n, 3)
         rows = self._all_rows if active is None else np.flatnonzero(active)
         n_sub = cfg.substeps
-        acc, sun, noise = self._acc, self._sun, self._noise
+        inputs, sun = self._inputs, self._sun
+        acc = inputs[:, : 3 * n_sub].reshape(self.n, n_sub, 3)
+        noise = inputs[:, 3 * n_sub :]
         has_sun = False
-        dt, t, episodes, rngs = self.dt, self.t, self.episodes, self._rngs
-        for r, i in enumerate(rows.tolist()):  # each row draws from its own generator, in order
-            rng = rngs[i]
-            _, s_i = self.disturbance.interval_into(
-                episodes[i], rng, t[i], dt[i] / n_sub, n_sub, s, acc[r]
-            )
-            if s_i is not None:
-                sun[r], has_sun = s_i, True
-            rng.standard_normal(out=noise[r])
+        rngs = self._rngs
+        white = self.disturbance.white_sigma
+        if white is not None:  # all of a row's draws in one call: the accelerations, the noise
+            for r, i in enumerate(rows.tolist()):
+                rngs[i].standard_normal(out=inputs[r])
+            acc[: rows.size] *= white
+        else:  # each row draws from its own generator, in order
+            dt, t, episodes = self.dt, self.t, self.episodes
+            for r, i in enumerate(rows.tolist()):
+                _, s_i = self.disturbance.interval_into(
+                    episodes[i], rngs[i], t[i], dt[i] / n_sub, n_sub, s, acc[r]
+                )
+                if s_i is not None:
+                    sun[r], has_sun = s_i, True
+                rngs[i].standard_normal(out=noise[r])
         step_rows(
             rows, a, *self._state, acc, sun if has_sun else _NO_SUN, noise, n_sub, *self._flags,
             self.ekf._prm, self._prm, self.model._packed,

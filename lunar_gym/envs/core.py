@@ -289,7 +289,6 @@ class Simulator:
         if white is not None:  # all of a row's draws in one call: the accelerations, the noise
             for r, i in enumerate(rows.tolist()):
                 rngs[i].standard_normal(out=inputs[r])
-            acc[: rows.size] *= white
         else:  # each row draws from its own generator, in order
             dt, t, episodes = self.dt, self.t, self.episodes
             for r, i in enumerate(rows.tolist()):
@@ -300,7 +299,8 @@ class Simulator:
                     sun[r], has_sun = s_i, True
                 rngs[i].standard_normal(out=noise[r])
         step_rows(
-            rows, a, *self._state, acc, sun if has_sun else _NO_SUN, noise, n_sub, *self._flags,
+            rows, a, *self._state, acc, 1.0 if white is None else white, sun if has_sun else _NO_SUN,
+            noise, n_sub, *self._flags,
             self.ekf._prm, self._prm, self.model._packed,
         )  # fmt: skip
         return self._F[:, K.F_REWARD].copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
@@ -311,9 +311,9 @@ class Simulator:
         return self._obs.astype(np.float32)
 
     def _info_spec(self):
-        """The ``info`` entries as columns of one block: [(key, first column, shape per row)],
-        the columns of F (or, past its width, of the flattened covariance) and their unit factors.
-        """
+        """The ``info`` entries as columns of one block: [(key, column or slice, matrix shape or
+        None)], the columns of F (or, past its width, of the flattened covariance) and their unit
+        factors."""
         s, k, width = self.system, self.n_est, self._F.shape[1]
         km, mps, days = s.length_unit_km, s.velocity_unit_kms * 1e3, s.time_unit_days
 
@@ -342,7 +342,10 @@ class Simulator:
             ]
         layout, cols, scale = [], [], []
         for key, c, shape, factor in entries:
-            layout.append((key, len(cols), shape))
+            # a scalar entry is one column; an array, a slice of columns (reshaped if a matrix)
+            first = len(cols)
+            index = first if not shape else slice(first, first + len(c))
+            layout.append((key, index, shape if len(shape) > 1 else None))
             cols += c
             scale += [factor] * len(c)
         return layout, np.array(cols, dtype=np.int64), np.array(scale)
@@ -355,9 +358,8 @@ class Simulator:
     def infos(self) -> dict:
         """``info`` entries of every row as arrays (one entry per row; see the env manual)."""
         block = self._info_block()
-        n = self.n
         info = {
-            key: block[:, c] if not shape else block[:, c : c + math.prod(shape)].reshape(n, *shape)
+            key: block[:, c] if shape is None else block[:, c].reshape(self.n, *shape)
             for key, c, shape in self._info_layout
         }
         info["termination"] = _REASONS[self.reason]
@@ -367,7 +369,7 @@ class Simulator:
         """``info`` of row i (the single env's): numpy scalars and arrays."""
         b = self._info_block()[i]
         info = {
-            key: b[c] if not shape else b[c : c + math.prod(shape)].reshape(shape)
+            key: b[c] if shape is None else b[c].reshape(shape)
             for key, c, shape in self._info_layout
         }
         info["termination"] = TERMINATION_REASONS[self.reason[i]]

@@ -195,7 +195,7 @@ class FamilyKeepingEnv(gym.Env):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (3,) or not np.all(np.isfinite(a)):
+        if a.shape != (3,) or not np.isfinite(a).all():
             raise ValueError(f"action must be 3 finite numbers, got {action!r}")
         sim = self._sim
         reward, terminated, truncated = sim.step(a[None])

@@ -201,13 +201,14 @@ def _workspace(model, n, prm):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _step_block(r0, r1, rows, actions, F, I, cov, acc, sun, noise, nsub, nav, project_est,
-                ekf_prm, prm, model):  # fmt: skip
+def _step_block(r0, r1, rows, actions, F, I, cov, acc, acc_scale, sun, noise, nsub, nav,
+                project_est, ekf_prm, prm, model):  # fmt: skip
     """Rows r0 <= r < r1 of ``rows``: impulse, truth, projection, measurement and EKF, projection.
 
     A row whose truth cannot be propagated (it reached a primary) keeps its pre-step state and is
     marked diverged (reason 4); so is a row whose filter step fails. The truth is projected in
-    every case, so the distance reported is always that of the state reported.
+    every case, so the distance reported is always that of the state reported. The held
+    accelerations are acc * acc_scale (the scale of standard normals drawn in place).
     """
     ws = _workspace(model, cov.shape[1], prm)
     x0 = np.empty(6)
@@ -217,6 +218,10 @@ def _step_block(r0, r1, rows, actions, F, I, cov, acc, sun, noise, nsub, nav, pr
     for r in range(r0, r1):
         i = rows[r]
         I[i, I_REASON] = 0
+        if acc_scale != 1.0:
+            for k in range(acc.shape[1]):
+                for c in range(3):
+                    acc[r, k, c] *= acc_scale
         for k in range(3):
             dv[k] = min(max(actions[i, k], -1.0), 1.0) * dv_max
         F[i, F_LAST_DV] = math.sqrt(dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])
@@ -251,20 +256,20 @@ def _step_block(r0, r1, rows, actions, F, I, cov, acc, sun, noise, nsub, nav, pr
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _step_serial(rows, actions, F, I, cov, obs, done, acc, sun, noise, nsub, nav, project_est,
-                 observe_truth, ekf_prm, prm, model):  # fmt: skip
-    _step_block(0, rows.shape[0], rows, actions, F, I, cov, acc, sun, noise, nsub, nav,
+def _step_serial(rows, actions, F, I, cov, obs, done, acc, acc_scale, sun, noise, nsub, nav,
+                 project_est, observe_truth, ekf_prm, prm, model):  # fmt: skip
+    _step_block(0, rows.shape[0], rows, actions, F, I, cov, acc, acc_scale, sun, noise, nsub, nav,
                 project_est, ekf_prm, prm, model)  # fmt: skip
     score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
-def _step_parallel(rows, actions, F, I, cov, obs, done, acc, sun, noise, nsub, nav, project_est,
-                   observe_truth, ekf_prm, prm, model):  # fmt: skip
+def _step_parallel(rows, actions, F, I, cov, obs, done, acc, acc_scale, sun, noise, nsub, nav,
+                   project_est, observe_truth, ekf_prm, prm, model):  # fmt: skip
     m = rows.shape[0]
     for b in numba.prange((m + BLOCK - 1) // BLOCK):
-        _step_block(b * BLOCK, min(m, (b + 1) * BLOCK), rows, actions, F, I, cov, acc, sun, noise,
-                    nsub, nav, project_est, ekf_prm, prm, model)  # fmt: skip
+        _step_block(b * BLOCK, min(m, (b + 1) * BLOCK), rows, actions, F, I, cov, acc, acc_scale,
+                    sun, noise, nsub, nav, project_est, ekf_prm, prm, model)  # fmt: skip
     score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
 
 

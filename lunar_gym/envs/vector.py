@@ -88,7 +88,7 @@ class FamilyKeepingVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (self.num_envs, 3) or not np.all(np.isfinite(a)):
+        if a.shape != (self.num_envs, 3) or not np.isfinite(a).all():
             raise ValueError(
                 f"actions must be finite with shape ({self.num_envs}, 3), got {a.shape}"
             )

@@ -518,6 +518,35 @@ def _project_one(model, x, w, chi0, nu0, tol, max_iter, scratch):
     return best_chi, best_nu, best_f, best_conv, best_j
 
 
+@numba.njit(cache=True)
+def _spline(spline, x):
+    """A piecewise cubic (breaks (n,), coefficients (4, n - 1), highest power first, as scipy's
+    PPoly) at x, extrapolating the end pieces: the operations of scipy's PPoly evaluation."""
+    breaks, c = spline
+    lo = 0
+    hi = breaks.shape[0] - 2
+    while lo < hi:  # the piece breaks[i] <= x < breaks[i + 1]; the last one is closed
+        mid = (lo + hi + 1) // 2
+        if x >= breaks[mid]:
+            lo = mid
+        else:
+            hi = mid - 1
+    s = x - breaks[lo]
+    res = 0.0
+    z = 1.0
+    for kp in range(4):
+        res = res + c[3 - kp, lo] * z
+        if kp < 3:
+            z *= s
+    return res
+
+
+@numba.njit(cache=True)
+def _spline_batch(spline, x, out):
+    for i in range(x.shape[0]):
+        out[i] = _spline(spline, x[i])
+
+
 @numba.njit(cache=True, inline="always")
 def _distances(x, res):
     """Position and velocity distances of the state x (6) from the point res[0] (6)."""
@@ -1024,7 +1053,8 @@ class FamilyModel:
         self._libration_x: float | None = None
         self.members = self._check_members(members)
         order = np.argsort(self.members["chi"])
-        self._period = CubicSpline(self.members["chi"][order], self.members["period"][order])
+        period = CubicSpline(self.members["chi"][order], self.members["period"][order])
+        self._period_spline = (period.x, np.ascontiguousarray(period.c))  # for _spline
         self._pack()
         self._grid: np.ndarray | None = None
         self._trees: dict[float, cKDTree] = {}
@@ -1175,8 +1205,10 @@ class FamilyModel:
         """
         c = np.asarray(chi, dtype=np.float64)
         self._check_chi(c)
-        p = self._period(c)
-        return float(p) if p.ndim == 0 else p
+        flat = np.ascontiguousarray(c.ravel())
+        p = np.empty_like(flat)
+        _spline_batch(self._period_spline, flat, p)
+        return float(p[0]) if c.ndim == 0 else p.reshape(c.shape)
 
     def nu_angle(self, states):
         """nu of states (6,) or (..., 6) by this family's definition (see :func:`nu_angle`)."""

@@ -206,6 +206,7 @@ class Simulator:
         prm[K.P_SQRT_P0] = math.sqrt(self.ekf.p0)
         prm[K.P_POS_SIGMA] = s.from_km(config.initial_position_sigma_km)
         prm[K.P_VEL_SIGMA] = s.from_mps(config.initial_velocity_sigma_mps)
+        prm[K.P_IMPULSES] = config.impulses_per_rev
         prm[K.P_SCORE :] = [
             1.0 - s.mu, s.from_km(s.secondary_radius_km), -s.mu, s.from_km(s.primary_radius_km),
             lo, hi, self.tube, s.from_km(config.distance_scale_km), config.dv_weight,
@@ -262,10 +263,9 @@ class Simulator:
             self.episodes[i] = self.disturbance.start(rng, s)
             if cfg.navigation:  # the estimate error, then the first measurement's noise
                 rng.standard_normal(out=d[K.D_EST : K.D_NOISE + 3])
-        draws[:, K.D_DT] = self.model.period(draws[:, K.D_CHI]) / cfg.impulses_per_rev
         failed = reset_rows(
             rows, draws, *self._state, self._p0, self._max_steps, cfg.substeps, *self._flags, self.ekf._prm,
-            self._prm, self.model._packed,
+            self._prm, self.model._packed, self.model._period_spline,
         )  # fmt: skip
         if failed >= 0:
             raise FloatingPointError(f"the filter's first update failed in row {failed}")

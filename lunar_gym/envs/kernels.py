@@ -29,6 +29,7 @@ from lunar_gym.family_model import (
     _piece_of,
     _project_one,
     _scratch,
+    _spline,
     _wrap,
 )
 from lunar_gym.navigation import _MODE_STEP, _MODE_UPDATE, _ekf_one, _measure_batch
@@ -54,11 +55,12 @@ P_WEIGHTS = 7  # 6: the projection's metric
 P_NUC = 13  # 4: nu_coefficients
 P_TOL, P_MAX_ITER = 17, 18  # the projection's Newton controls
 P_SQRT_P0, P_POS_SIGMA, P_VEL_SIGMA = 19, 20, 21  # initial estimate and dispersion sigmas
-P_SCORE = 22  # 17: see score_observe
+P_IMPULSES = 22  # control intervals per period
+P_SCORE = 23  # 17: see score_observe
 P_SIZE = P_SCORE + 17
 # columns of the reset draws
-D_CHI, D_NU, D_DT, D_DISP, D_EST, D_NOISE = 0, 1, 2, 3, 9, 15
-D_SIZE = 18
+D_CHI, D_NU, D_DISP, D_EST, D_NOISE = 0, 1, 2, 8, 14
+D_SIZE = 17
 
 
 def nu_coefficients(kind: str, libration_x: float, moon_x: float, branch) -> np.ndarray:
@@ -283,10 +285,11 @@ def step_rows(rows, *args) -> None:
 
 @numba.njit(cache=True, error_model="numpy")
 def reset_rows(rows, draws, F, I, cov, obs, done, p0, max_steps, nsub, nav, project_est,
-               observe_truth, ekf_prm, prm, model):  # fmt: skip
+               observe_truth, ekf_prm, prm, model, period):  # fmt: skip
     """Start episodes in ``rows`` from their draws (k, D_SIZE), then score every row.
 
-    Row r of ``draws`` holds chi, nu and the control interval, the dispersion (6 normals), and,
+    The control interval is the period at chi (``period``, the model's spline) over
+    prm[P_IMPULSES]. Row r of ``draws`` holds chi, nu, the dispersion (6 normals), and,
     with ``nav``, the initial estimate error (6 normals) and the first measurement's noise (3). The
     estimate is truth + sqrt(p0) * error with covariance ``p0`` (n_est x n_est), updated with that
     measurement. Returns the first row whose filter update failed, or -1.
@@ -304,7 +307,7 @@ def reset_rows(rows, draws, F, I, cov, obs, done, p0, max_steps, nsub, nav, proj
         for k in range(3):
             F[i, F_TRUTH + k] = res[0, k] + prm[P_POS_SIGMA] * draws[r, D_DISP + k]
             F[i, F_TRUTH + 3 + k] = res[0, 3 + k] + prm[P_VEL_SIGMA] * draws[r, D_DISP + 3 + k]
-        F[i, F_DT] = draws[r, D_DT]
+        F[i, F_DT] = _spline(period, chi) / prm[P_IMPULSES]
         F[i, F_T] = 0.0
         F[i, F_CHI] = F[i, F_ECHI] = chi
         F[i, F_NU] = F[i, F_ENU] = nu

@@ -207,6 +207,8 @@ class Simulator:
         prm[K.P_POS_SIGMA] = s.from_km(config.initial_position_sigma_km)
         prm[K.P_VEL_SIGMA] = s.from_mps(config.initial_velocity_sigma_mps)
         prm[K.P_IMPULSES] = config.impulses_per_rev
+        (c_lo, c_hi), n_lo = self.start_range, -np.pi
+        prm[K.P_START : K.P_START + 4] = c_lo, c_hi - c_lo, n_lo, np.pi - n_lo
         prm[K.P_SCORE :] = [
             1.0 - s.mu, s.from_km(s.secondary_radius_km), -s.mu, s.from_km(s.primary_radius_km),
             lo, hi, self.tube, s.from_km(config.distance_scale_km), config.dv_weight,
@@ -253,16 +255,21 @@ class Simulator:
         cfg, s = self.config, self.system
         rows = np.asarray(rows, dtype=np.int64)
         draws = np.empty((rows.size, K.D_SIZE))
-        lo, hi = self.start_range
+        # white acceleration alone draws nothing at the start: one call for all the normals
+        normals = K.D_NOISE + 3 if cfg.navigation else K.D_EST
+        at_once = self.disturbance.white_sigma is not None
         for r, i in enumerate(rows.tolist()):
             rng = rngs[i]
             d = draws[r]
-            d[K.D_CHI] = rng.uniform(lo, hi)
-            d[K.D_NU] = rng.uniform(-np.pi, np.pi)
-            rng.standard_normal(out=d[K.D_DISP : K.D_DISP + 6])
+            rng.random(out=d[K.D_CHI : K.D_NU + 1])  # chi, nu: uniform(lo, hi) in the kernel
+            if at_once:
+                rng.standard_normal(out=d[K.D_DISP : normals])
+                self.episodes[i] = self.disturbance.start(rng, s)
+                continue
+            rng.standard_normal(out=d[K.D_DISP : K.D_EST])
             self.episodes[i] = self.disturbance.start(rng, s)
             if cfg.navigation:  # the estimate error, then the first measurement's noise
-                rng.standard_normal(out=d[K.D_EST : K.D_NOISE + 3])
+                rng.standard_normal(out=d[K.D_EST : normals])
         failed = reset_rows(
             rows, draws, *self._state, self._p0, self._max_steps, cfg.substeps, *self._flags, self.ekf._prm,
             self._prm, self.model._packed, self.model._period_spline,

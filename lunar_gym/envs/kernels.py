@@ -56,9 +56,10 @@ P_NUC = 13  # 4: nu_coefficients
 P_TOL, P_MAX_ITER = 17, 18  # the projection's Newton controls
 P_SQRT_P0, P_POS_SIGMA, P_VEL_SIGMA = 19, 20, 21  # initial estimate and dispersion sigmas
 P_IMPULSES = 22  # control intervals per period
-P_SCORE = 23  # 17: see score_observe
+P_START = 23  # 4: the starting chi's and nu's lowest values and ranges
+P_SCORE = 27  # 17: see score_observe
 P_SIZE = P_SCORE + 17
-# columns of the reset draws
+# columns of the reset draws: uniform [0, 1) numbers for chi and nu, then normals
 D_CHI, D_NU, D_DISP, D_EST, D_NOISE = 0, 1, 2, 8, 14
 D_SIZE = 17
 
@@ -284,54 +285,77 @@ def step_rows(rows, *args) -> None:
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _reset_row(r, i, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm, model,
+               period, ws):  # fmt: skip
+    """Start the episode of row i from draws[r]; False when the filter's update failed."""
+    n = cov.shape[1]
+    res = ws.family[7]
+    # as numpy's Generator.uniform(lo, hi) makes them from its random() numbers
+    chi = prm[P_START] + prm[P_START + 1] * draws[r, D_CHI]
+    nu = prm[P_START + 2] + prm[P_START + 3] * draws[r, D_NU]
+    _evaluate_point(model, _piece_of(model[0], chi), chi, _wrap(nu), 0, ws.family, 6)
+    for k in range(3):
+        F[i, F_TRUTH + k] = res[0, k] + prm[P_POS_SIGMA] * draws[r, D_DISP + k]
+        F[i, F_TRUTH + 3 + k] = res[0, 3 + k] + prm[P_VEL_SIGMA] * draws[r, D_DISP + 3 + k]
+    F[i, F_DT] = _spline(period, chi) / prm[P_IMPULSES]
+    F[i, F_T] = 0.0
+    F[i, F_CHI] = F[i, F_ECHI] = chi
+    F[i, F_NU] = F[i, F_ENU] = nu
+    F[i, F_DV_TOTAL] = F[i, F_LAST_DV] = 0.0
+    I[i, I_STEPS] = 0
+    I[i, I_MAX_STEPS] = max_steps
+    I[i, I_REASON] = 0
+    for a in range(n):
+        F[i, F_EST + a] = 0.0
+        for b in range(n):
+            cov[i, a, b] = p0[a, b] if nav else 0.0
+    if nav:
+        for k in range(6):
+            F[i, F_EST + k] = F[i, F_TRUTH + k] + prm[P_SQRT_P0] * draws[r, D_EST + k]
+    F[i, F_NIS] = 0.0
+    F[i, F_NEES] = 0.0
+    _project_truth(F, i, model, ws)
+    noise = draws[:, D_NOISE : D_NOISE + 3]
+    return _filter_row(F, i, cov, noise, r, _MODE_UPDATE, 0.0, nsub, nav, project_est, ekf_prm,
+                       model, ws)  # fmt: skip
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _reset_serial(rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm,
+                  model, period, ok):  # fmt: skip
+    ws = _workspace(model, cov.shape[1], prm)
+    for r in range(rows.shape[0]):
+        ok[r] = _reset_row(r, rows[r], draws, F, I, cov, p0, max_steps, nsub, nav, project_est,
+                           ekf_prm, prm, model, period, ws)  # fmt: skip
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _reset_parallel(rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm,
+                    model, period, ok):  # fmt: skip
+    for r in numba.prange(rows.shape[0]):  # resets are few: a row per task
+        ws = _workspace(model, cov.shape[1], prm)
+        ok[r] = _reset_row(r, rows[r], draws, F, I, cov, p0, max_steps, nsub, nav, project_est,
+                           ekf_prm, prm, model, period, ws)  # fmt: skip
+
+
 def reset_rows(rows, draws, F, I, cov, obs, done, p0, max_steps, nsub, nav, project_est,
-               observe_truth, ekf_prm, prm, model, period):  # fmt: skip
+               observe_truth, ekf_prm, prm, model, period) -> int:  # fmt: skip
     """Start episodes in ``rows`` from their draws (k, D_SIZE), then score every row.
 
     The control interval is the period at chi (``period``, the model's spline) over
-    prm[P_IMPULSES]. Row r of ``draws`` holds chi, nu, the dispersion (6 normals), and,
+    prm[P_IMPULSES]. Row r of ``draws`` holds uniform numbers for chi and nu (mapped to their
+    ranges in prm[P_START:]), the dispersion (6 normals), and,
     with ``nav``, the initial estimate error (6 normals) and the first measurement's noise (3). The
     estimate is truth + sqrt(p0) * error with covariance ``p0`` (n_est x n_est), updated with that
     measurement. Returns the first row whose filter update failed, or -1.
     """
-    ws = _workspace(model, cov.shape[1], prm)
-    n = cov.shape[1]
-    scratch = ws.family
-    res = scratch[7]
-    noise = draws[:, D_NOISE : D_NOISE + 3]
-    failed = -1
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        chi, nu = draws[r, D_CHI], draws[r, D_NU]
-        _evaluate_point(model, _piece_of(model[0], chi), chi, _wrap(nu), 0, scratch, 6)
-        for k in range(3):
-            F[i, F_TRUTH + k] = res[0, k] + prm[P_POS_SIGMA] * draws[r, D_DISP + k]
-            F[i, F_TRUTH + 3 + k] = res[0, 3 + k] + prm[P_VEL_SIGMA] * draws[r, D_DISP + 3 + k]
-        F[i, F_DT] = _spline(period, chi) / prm[P_IMPULSES]
-        F[i, F_T] = 0.0
-        F[i, F_CHI] = F[i, F_ECHI] = chi
-        F[i, F_NU] = F[i, F_ENU] = nu
-        F[i, F_DV_TOTAL] = F[i, F_LAST_DV] = 0.0
-        I[i, I_STEPS] = 0
-        I[i, I_MAX_STEPS] = max_steps
-        I[i, I_REASON] = 0
-        for a in range(n):
-            F[i, F_EST + a] = 0.0
-            for b in range(n):
-                cov[i, a, b] = p0[a, b] if nav else 0.0
-        if nav:
-            for k in range(6):
-                F[i, F_EST + k] = F[i, F_TRUTH + k] + prm[P_SQRT_P0] * draws[r, D_EST + k]
-        F[i, F_NIS] = 0.0
-        F[i, F_NEES] = 0.0
-        _project_truth(F, i, model, ws)
-        if not _filter_row(F, i, cov, noise, r, _MODE_UPDATE, 0.0, nsub, nav, project_est,
-                           ekf_prm, model, ws):  # fmt: skip
-            failed = i if failed < 0 else failed
+    ok = np.empty(rows.shape[0], dtype=np.bool_)
+    kernel = _reset_serial if rows.shape[0] <= 1 else _reset_parallel
+    kernel(rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm, model,
+           period, ok)  # fmt: skip
     score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
-    for r in range(rows.shape[0]):
-        I[rows[r], I_REASON] = 0  # a new episode has not ended, wherever it starts
-    return failed
+    I[rows, I_REASON] = 0  # a new episode has not ended, wherever it starts
+    return int(rows[np.argmin(ok)]) if not ok.all() else -1
 
 
 @numba.njit(cache=True)

@@ -148,6 +148,22 @@ def test_async_vector_env_with_spawn():
     del ctx
 
 
+def _step_a_vector_env(seed):
+    venv = gym.make_vec(
+        "lunar_gym/L2Halo-v0", num_envs=8, vectorization_mode="vector_entry_point", **FAST
+    )
+    venv.reset(seed=seed)
+    return venv.step(np.zeros((8, 3), np.float32))[0]
+
+
+def test_vector_env_in_a_forked_child_of_a_process_that_stepped_one():
+    """The batch's worker threads do not survive a fork; the child makes its own (no hang)."""
+    here = _step_a_vector_env(2)  # the parent's workers exist now
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        there = pool.apply_async(_step_a_vector_env, (2,)).get(timeout=120)
+    assert np.array_equal(here, there)
+
+
 def test_registration_is_idempotent_and_ids_work_from_a_fresh_process():
     import subprocess
     import sys

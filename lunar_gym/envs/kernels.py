@@ -1,7 +1,7 @@
 """The environment's step and reset as one numba kernel per batch: truth, filter, projections, score.
 
-Each row runs the same per-row function whether the batch holds 1 or 64 rows (rows are spread over
-threads in blocks for large batches), so results do not depend on the batch. The pieces are the
+Each row runs the same per-row function whether the batch holds 1 or 64 rows (large batches are
+split between threads, see :func:`_in_parallel`), so results do not depend on the batch. The pieces are the
 project's own kernels: :func:`lunar_gym.dynamics._rk4_core` (truth), the EKF and measurement kernels
 of :mod:`lunar_gym.navigation`, and the family model's projection (:mod:`lunar_gym.family_model`).
 
@@ -17,7 +17,9 @@ The simulator's per-row state lives in a few arrays, so that a kernel call unpac
 from __future__ import annotations
 
 import math
+import os
 from collections import namedtuple
+from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -36,7 +38,7 @@ from lunar_gym.navigation import _MODE_STEP, _MODE_UPDATE, _ekf_one, _measure_ba
 
 __all__ = ["step_rows", "reset_rows", "gather", "nu_coefficients"]
 
-#: Rows per block of the parallel kernel; smaller batches run serially.
+#: Rows per part of a batch split between threads at least; smaller batches run serially.
 BLOCK = 4
 
 # columns of F
@@ -203,7 +205,7 @@ def _workspace(model, n, prm):
     )
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _step_block(r0, r1, rows, actions, F, I, cov, acc, acc_scale, sun, noise, nsub, nav,
                 project_est, ekf_prm, prm, model):  # fmt: skip
     """Rows r0 <= r < r1 of ``rows``: impulse, truth, projection, measurement and EKF, projection.
@@ -266,22 +268,41 @@ def _step_serial(rows, actions, F, I, cov, obs, done, acc, acc_scale, sun, noise
     score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
-def _step_parallel(rows, actions, F, I, cov, obs, done, acc, acc_scale, sun, noise, nsub, nav,
-                   project_est, observe_truth, ekf_prm, prm, model):  # fmt: skip
-    m = rows.shape[0]
-    for b in numba.prange((m + BLOCK - 1) // BLOCK):
-        _step_block(b * BLOCK, min(m, (b + 1) * BLOCK), rows, actions, F, I, cov, acc, acc_scale,
-                    sun, noise, nsub, nav, project_est, ekf_prm, prm, model)  # fmt: skip
-    score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
+_POOL: list = [None, 0]  # the worker threads of the batches and the process that made them
 
 
-def step_rows(rows, *args) -> None:
+def _in_parallel(kernel, m: int, per_part: int, args) -> None:
+    """kernel(r0, r1, *args) over 0 <= r < m, the range split between this thread and workers.
+
+    As many parts as numba may use threads (NUMBA_NUM_THREADS), each of at least ``per_part``
+    rows. The kernels release the GIL; idle workers wait on a queue instead of spinning, so a
+    busy machine does not stall every call (numba's OpenMP pool spins between parallel regions,
+    which made a vector env 8 times slower on a 2-core machine with one other process running).
+    """
+    parts = max(1, min(numba.config.NUMBA_NUM_THREADS, m // per_part))
+    if parts == 1:
+        kernel(0, m, *args)
+        return
+    if _POOL[0] is None or _POOL[1] != os.getpid():  # none yet, or inherited through a fork
+        _POOL[:] = ThreadPoolExecutor(numba.config.NUMBA_NUM_THREADS - 1, "lunar_gym"), os.getpid()
+    bounds = [m * p // parts for p in range(parts + 1)]
+    futures = [_POOL[0].submit(kernel, bounds[p], bounds[p + 1], *args) for p in range(1, parts)]
+    kernel(0, bounds[1], *args)
+    for f in futures:
+        f.result()
+
+
+def step_rows(rows, actions, F, I, cov, obs, done, acc, acc_scale, sun, noise, nsub, nav,
+              project_est, observe_truth, ekf_prm, prm, model) -> None:  # fmt: skip
     """Advance ``rows`` in place and score every row (see :class:`lunar_gym.envs.core.Simulator`)."""
-    if rows.shape[0] <= BLOCK:
-        _step_serial(rows, *args)
-    else:
-        _step_parallel(rows, *args)
+    if rows.shape[0] <= BLOCK:  # one call for both
+        _step_serial(rows, actions, F, I, cov, obs, done, acc, acc_scale, sun, noise, nsub, nav,
+                     project_est, observe_truth, ekf_prm, prm, model)  # fmt: skip
+        return
+    args = (rows, actions, F, I, cov, acc, acc_scale, sun, noise, nsub, nav, project_est, ekf_prm,
+            prm, model)  # fmt: skip
+    _in_parallel(_step_block, rows.shape[0], BLOCK, args)
+    score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -320,20 +341,11 @@ def _reset_row(r, i, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ek
                        model, ws)  # fmt: skip
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _reset_serial(rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm,
-                  model, period, ok):  # fmt: skip
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _reset_block(r0, r1, rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm,
+                 prm, model, period, ok):  # fmt: skip
     ws = _workspace(model, cov.shape[1], prm)
-    for r in range(rows.shape[0]):
-        ok[r] = _reset_row(r, rows[r], draws, F, I, cov, p0, max_steps, nsub, nav, project_est,
-                           ekf_prm, prm, model, period, ws)  # fmt: skip
-
-
-@numba.njit(cache=True, parallel=True, error_model="numpy")
-def _reset_parallel(rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm,
-                    model, period, ok):  # fmt: skip
-    for r in numba.prange(rows.shape[0]):  # resets are few: a row per task
-        ws = _workspace(model, cov.shape[1], prm)
+    for r in range(r0, r1):
         ok[r] = _reset_row(r, rows[r], draws, F, I, cov, p0, max_steps, nsub, nav, project_est,
                            ekf_prm, prm, model, period, ws)  # fmt: skip
 
@@ -350,9 +362,9 @@ def reset_rows(rows, draws, F, I, cov, obs, done, p0, max_steps, nsub, nav, proj
     measurement. Returns the first row whose filter update failed, or -1.
     """
     ok = np.empty(rows.shape[0], dtype=np.bool_)
-    kernel = _reset_serial if rows.shape[0] <= 1 else _reset_parallel
-    kernel(rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm, model,
-           period, ok)  # fmt: skip
+    args = (rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm, model,
+            period, ok)  # fmt: skip
+    _in_parallel(_reset_block, rows.shape[0], 1, args)  # resets are few: a row per part at least
     score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
     I[rows, I_REASON] = 0  # a new episode has not ended, wherever it starts
     return int(rows[np.argmin(ok)]) if not ok.all() else -1

@@ -241,9 +241,25 @@ class Simulator:
         # per-step inputs, filled row by row from each row's generator: the held accelerations of
         # the substeps, then the measurement noise, which a row draws in this order
         self._inputs = np.zeros((n, 3 * self.config.substeps + 3))
+        self._input_views()
         self._sun = np.zeros((n, 4))
         self._all_rows = np.arange(n)
+        self._white = self.disturbance.white_sigma
         self._info_layout, self._info_cols, self._info_scale = self._info_spec()
+
+    def _input_views(self):
+        m = 3 * self.config.substeps
+        self._acc = self._inputs[:, :m].reshape(self.n, self.config.substeps, 3)
+        self._noise = self._inputs[:, m:]
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state["_acc"], state["_noise"]  # views of _inputs: made again when unpickled
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._input_views()
 
     def reset_rows(self, rows, rngs) -> None:
         """Start new episodes in ``rows``, drawing from ``rngs[i]`` for row i.
@@ -257,7 +273,7 @@ class Simulator:
         draws = np.empty((rows.size, K.D_SIZE))
         # white acceleration alone draws nothing at the start: one call for all the normals
         normals = K.D_NOISE + 3 if cfg.navigation else K.D_EST
-        at_once = self.disturbance.white_sigma is not None
+        at_once = self._white is not None
         for r, i in enumerate(rows.tolist()):
             rng = rngs[i]
             d = draws[r]
@@ -287,12 +303,10 @@ class Simulator:
         a = np.ascontiguousarray(actions, dtype=np.float64).reshape(self.n, 3)
         rows = self._all_rows if active is None else np.flatnonzero(active)
         n_sub = cfg.substeps
-        inputs, sun = self._inputs, self._sun
-        acc = inputs[:, : 3 * n_sub].reshape(self.n, n_sub, 3)
-        noise = inputs[:, 3 * n_sub :]
+        inputs, acc, noise, sun = self._inputs, self._acc, self._noise, self._sun
         has_sun = False
         rngs = self._rngs
-        white = self.disturbance.white_sigma
+        white = self._white
         if white is not None:  # all of a row's draws in one call: the accelerations, the noise
             for r, i in enumerate(rows.tolist()):
                 rngs[i].standard_normal(out=inputs[r])

@@ -1,9 +1,10 @@
 """The environment's step and reset as one numba kernel per batch: truth, filter, projections, score.
 
 Each row runs the same per-row function whether the batch holds 1 or 64 rows (large batches are
-split between threads, see :func:`_in_parallel`), so results do not depend on the batch. The pieces are the
-project's own kernels: :func:`lunar_gym.dynamics._rk4_core` (truth), the EKF and measurement kernels
-of :mod:`lunar_gym.navigation`, and the family model's projection (:mod:`lunar_gym.family_model`).
+split between threads, see :func:`_in_parallel`), so results do not depend on the batch. The
+pieces are the project's own kernels: :func:`lunar_gym.dynamics._rk4_core` (truth), the EKF and
+measurement kernels of :mod:`lunar_gym.navigation`, and the family model's projection
+(:mod:`lunar_gym.family_model`).
 
 The simulator's per-row state lives in a few arrays, so that a kernel call unpacks few arguments:
 

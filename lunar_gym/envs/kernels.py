@@ -365,7 +365,7 @@ def reset_rows(rows, draws, F, I, cov, obs, done, p0, max_steps, nsub, nav, proj
     ok = np.empty(rows.shape[0], dtype=np.bool_)
     args = (rows, draws, F, I, cov, p0, max_steps, nsub, nav, project_est, ekf_prm, prm, model,
             period, ok)  # fmt: skip
-    _in_parallel(_reset_block, rows.shape[0], 1, args)  # resets are few: a row per part at least
+    _in_parallel(_reset_block, rows.shape[0], 2, args)  # resets are few: parts of two rows or more
     score_observe(F, I, cov, obs, done, observe_truth, prm[P_SCORE:])
     I[rows, I_REASON] = 0  # a new episode has not ended, wherever it starts
     return int(rows[np.argmin(ok)]) if not ok.all() else -1

@@ -110,9 +110,8 @@ class FamilyKeepingVectorEnv(VectorEnv):
 
     def _infos(self) -> dict:
         out = self._sim.infos()
-        masks = np.ones(
-            (len(out), self.num_envs), dtype=bool
-        )  # every entry is set in every sub-env
+        # every entry is set in every sub-env
+        masks = np.ones((len(out), self.num_envs), dtype=bool)
         for key, mask in zip(list(out), masks, strict=True):
             out["_" + key] = mask
         return out

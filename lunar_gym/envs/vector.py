@@ -30,7 +30,9 @@ class FamilyKeepingVectorEnv(VectorEnv):
     list of seeds) and draws only from its own generator, so with the same seeds it reproduces
     ``num_envs`` single envs bit for bit. Autoreset is ``NEXT_STEP`` (Gymnasium's default): the step
     after an episode ends resets that sub-env and returns its first observation with reward 0.
-    ``infos`` are dicts of arrays (one entry per sub-env) with the single env's keys.
+    ``infos`` are dicts of arrays (one entry per sub-env) with the single env's keys. Batches of
+    more than 4 sub-envs are split between ``NUMBA_NUM_THREADS`` threads (the machine's cores by
+    default), which wait without spinning between steps.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}

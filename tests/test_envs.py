@@ -148,6 +148,22 @@ def test_async_vector_env_with_spawn():
     del ctx
 
 
+def _step_a_vector_env(seed):
+    venv = gym.make_vec(
+        "lunar_gym/L2Halo-v0", num_envs=8, vectorization_mode="vector_entry_point", **FAST
+    )
+    venv.reset(seed=seed)
+    return venv.step(np.zeros((8, 3), np.float32))[0]
+
+
+def test_vector_env_in_a_forked_child_of_a_process_that_stepped_one():
+    """The batch's worker threads do not survive a fork; the child makes its own (no hang)."""
+    here = _step_a_vector_env(2)  # the parent's workers exist now
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        there = pool.apply_async(_step_a_vector_env, (2,)).get(timeout=120)
+    assert np.array_equal(here, there)
+
+
 def test_registration_is_idempotent_and_ids_work_from_a_fresh_process():
     import subprocess
     import sys
@@ -300,3 +316,17 @@ def test_kernel_helpers_agree_with_their_reference_implementations():
     ref = nees(e, P, np.zeros((5, 6)))
     got = [_nees6(e[i], P[i], np.empty((6, 6))) for i in range(5)]
     assert np.allclose(got, ref, rtol=1e-12)
+
+
+def test_white_noise_draws_as_the_general_disturbance_path():
+    """White acceleration alone draws a row's accelerations and noise in one call: the same bits."""
+    from lunar_gym.perturbations import Disturbance, WhiteAcceleration
+
+    class White(WhiteAcceleration):  # not exactly WhiteAcceleration: takes the general path
+        pass
+
+    fast, general = (Disturbance((c(1e-3),)) for c in (WhiteAcceleration, White))
+    assert fast.white_sigma == 1e-3 and general.white_sigma is None
+    a, info_a = _rollout(gym.make("lunar_gym/L2Halo-v0", disturbance=fast, **FAST), seed=5)
+    b, info_b = _rollout(gym.make("lunar_gym/L2Halo-v0", disturbance=general, **FAST), seed=5)
+    assert np.array_equal(a, b) and np.array_equal(info_a["true_state"], info_b["true_state"])

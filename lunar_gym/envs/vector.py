@@ -30,7 +30,9 @@ class FamilyKeepingVectorEnv(VectorEnv):
     list of seeds) and draws only from its own generator, so with the same seeds it reproduces
     ``num_envs`` single envs bit for bit. Autoreset is ``NEXT_STEP`` (Gymnasium's default): the step
     after an episode ends resets that sub-env and returns its first observation with reward 0.
-    ``infos`` are dicts of arrays (one entry per sub-env) with the single env's keys.
+    ``infos`` are dicts of arrays (one entry per sub-env) with the single env's keys. Batches of
+    more than 4 sub-envs are split between ``NUMBA_NUM_THREADS`` threads (the machine's cores by
+    default), which wait without spinning between steps.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -88,13 +90,13 @@ class FamilyKeepingVectorEnv(VectorEnv):
         self._sim.reset_rows(range(self.num_envs), self._rngs)
         self._needs_reset[:] = False
         self._started = True
-        return self._sim.observations(), self._infos(np.arange(self.num_envs))
+        return self._sim.observations(), self._infos()
 
     def step(self, actions):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (self.num_envs, 3) or not np.all(np.isfinite(a)):
+        if a.shape != (self.num_envs, 3) or not np.isfinite(a).all():
             raise ValueError(
                 f"actions must be finite with shape ({self.num_envs}, 3), got {a.shape}"
             )
@@ -106,7 +108,7 @@ class FamilyKeepingVectorEnv(VectorEnv):
             reward[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
-        infos = self._infos(np.arange(self.num_envs))
+        infos = self._infos()
         done = terminated | truncated
         if done.any():
             infos["is_success"] = truncated.copy()
@@ -114,8 +116,10 @@ class FamilyKeepingVectorEnv(VectorEnv):
         self._needs_reset = done
         return sim.observations(), reward, terminated, truncated, infos
 
-    def _infos(self, rows) -> dict:
-        out = self._sim.infos(rows)
-        for key in list(out):
-            out["_" + key] = np.ones(len(rows), dtype=bool)
+    def _infos(self) -> dict:
+        out = self._sim.infos()
+        # every entry is set in every sub-env
+        masks = np.ones((len(out), self.num_envs), dtype=bool)
+        for key, mask in zip(list(out), masks, strict=True):
+            out["_" + key] = mask
         return out

@@ -22,7 +22,7 @@ Np+1, f(X_{k+Np}, .), which is what is implemented.
   prediction (its R cost is counted once, as written); ``"coast"`` applies no impulse past Nc.
 - nu is periodic in the family model (a Fourier basis), so -pi <= nu < pi is handled without a
   discontinuity by bounding each nu_{k+i} to [g_i - pi, g_i + pi] about its initial guess g_i (the
-  shifted previous solution, or the projection of the uncontrolled prediction on a cold start).
+  shifted previous solution, or on a cold start the nearest member's own motion).
 - chi is bounded to the sub-manifold that contains the nearest family point of the current estimate
   (the observation's chi): one piece of the MPR, whose coefficients enter the solver as parameters,
   so one compiled solver serves every piece.
@@ -31,8 +31,9 @@ Strategies: ``fixed_chi`` (the paper's method: one chi over the horizon), ``vari
 per prediction step), ``fixed_orbit`` (chi pinned to the starting member, nu free) and
 ``reference_trajectory`` (chi pinned and nu pinned to the time-advanced phase of the starting
 member: conventional tracking of one reference orbit). The starting member is the nearest family
-point of the first estimate of the episode (see ``velocity_gate_mps``); its phase advances with the model's own time law
-dnu/dt = <dP_r/dnu, P_v> / |dP_r/dnu|^2 integrated over nu (so it is periodic by construction).
+point of the first estimate of the episode (see ``velocity_gate_mps``); its phase advances with
+the model's own time law dnu/dt = <dP_r/dnu, P_v> / |dP_r/dnu|^2 integrated over nu (periodic by
+construction).
 
 Solvers
 -------
@@ -42,7 +43,7 @@ STM chain and the model's derivatives, then backtracks along d (Armijo); a step 
 descend is retried with Levenberg-Marquardt damping (10x per failure). One iteration, QP
 included, is one CasADi function generated as C, compiled once and cached on disk keyed by the hash
 of its source (:mod:`controllers._codegen`); Python only loops. Converged when the step is below
-``tol`` in the scaled variables. ``"ipopt"``: the same NLP (the same residual function) solved by
+``tol`` in the scaled variables or the first-order decrease it offers is below 1e-6 km^2. ``"ipopt"``: the same NLP (the same residual function) solved by
 IPOPT with an exact Hessian, warm-started, for comparison.
 
 Scaling: impulses in units of ``dv_max_mps`` (bounds +-1), chi in the piece coordinate (bounds
@@ -56,7 +57,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -113,12 +114,10 @@ class _Row:
     """What the controller remembers of one episode (one env row)."""
 
     k: int = 0  # steps since the episode's start
-    k_ref: int = -1  # the step the reference member was taken at
     w: np.ndarray | None = None  # last solution (scaled variables)
     piece: int = -1
     chi_ref: float = math.nan
-    nu_table: tuple | None = None  # (t, unwrapped nu) of the reference orbit over one period
-    info: dict = field(default_factory=dict)
+    nu_table: tuple | None = None  # the reference orbit's phase law (see _phase_table)
 
 
 class FamilyNMPC:
@@ -442,8 +441,8 @@ class FamilyNMPC:
             proj = self.model.project(x, chi_obs, nu_obs)
             chi_obs, nu_obs = float(proj.chi), float(proj.nu)
             x = np.concatenate([x[:3], proj.point[3:]])
-        if row.k_ref < 0:  # the reference: the starting member
-            row.k_ref, row.chi_ref = row.k, chi_obs
+        if row.k == 0:  # the reference: the starting member
+            row.chi_ref = chi_obs
             if self.strategy == "reference_trajectory":
                 row.nu_table = self._phase_table(chi_obs, nu_obs)
         pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
@@ -467,7 +466,7 @@ class FamilyNMPC:
             lb[n_u : n_u + n_chi], ub[n_u : n_u + n_chi] = -1.0, 1.0
             guess[n_u : n_u + n_chi] = np.clip(guess[n_u : n_u + n_chi], -1.0, 1.0)
         if self.strategy == "reference_trajectory":
-            nu_ref = self._phase_at(row.nu_table, row.k - row.k_ref + 1, ts)
+            nu_ref = self._phase_at(row.nu_table, row.k + 1, ts)
             lb[n_u + n_chi :] = ub[n_u + n_chi :] = nu_ref
             guess[n_u + n_chi :] = nu_ref
         else:

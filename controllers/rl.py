@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lunar_gym.envs import resolve_env_id
+
 __all__ = ["DEFAULTS", "DistilledPolicy", "SB3Policy", "distill", "load_policy", "train"]
 
 log = logging.getLogger(__name__)
@@ -74,18 +76,6 @@ def _algo_class(algo: str):
     if algo not in classes:
         raise ValueError(f"algo must be one of {sorted(classes)}, got {algo!r}")
     return classes[algo]
-
-
-def _check_env_id(env_id: str) -> str:
-    import gymnasium as gym
-
-    import lunar_gym.envs  # noqa: F401
-
-    full = env_id if "/" in env_id else f"lunar_gym/{env_id}"
-    if full not in gym.registry:
-        ids = sorted(k for k in gym.registry if k.startswith("lunar_gym/"))
-        raise ValueError(f"unknown env {env_id!r}; registered: {', '.join(ids)}")
-    return full
 
 
 def _vec_env(env_id, n, seed, env_kwargs):
@@ -153,7 +143,7 @@ def train(
     from stable_baselines3.common.vec_env import VecNormalize
 
     cls = _algo_class(algo)
-    env_id = _check_env_id(env_id)
+    env_id = resolve_env_id(env_id)
     if not (isinstance(steps, int) and steps > 0):
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     cfg = DEFAULTS[algo]
@@ -380,7 +370,7 @@ def distill(env_id: str, teacher_factory, out, iterations: int = 6, episodes: in
     """DAgger from the NMPC (see the module docstring); returns (student, report)."""
     import gymnasium as gym
 
-    env_id = _check_env_id(env_id)
+    env_id = resolve_env_id(env_id)
     if iterations < 1 or episodes < 1 or epochs < 1:
         raise ValueError("iterations, episodes and epochs must be >= 1")
     env = gym.make(env_id, **(env_kwargs or {}))

@@ -165,12 +165,9 @@ CONTROLLERS = ("fixed_chi", "variable_chi", "fixed_orbit", "reference_trajectory
 def _make_env(env_id: str, **kwargs):
     import gymnasium as gym
 
-    import lunar_gym.envs  # noqa: F401  (registers the ids)
+    from lunar_gym.envs import resolve_env_id
 
-    full = env_id if "/" in env_id else f"lunar_gym/{env_id}"
-    ids = sorted(k for k in gym.registry if k.startswith("lunar_gym/"))
-    if full not in ids:
-        raise ValueError(f"unknown env {env_id!r}; registered: {', '.join(ids)}")
+    full = resolve_env_id(env_id)
     return full, gym.make(full, **kwargs)
 
 
@@ -273,7 +270,7 @@ def _factory(controller: str, **nmpc):
 
 
 def _cmd_montecarlo(args) -> int:
-    from lunar_gym.experiments import CampaignConfig, _read_rows, run_campaign
+    from lunar_gym.experiments import CampaignConfig, read_runs, run_campaign
     from lunar_gym.plotting import plot_campaign
 
     if args.runs < 1 or args.workers < 1:
@@ -284,7 +281,7 @@ def _cmd_montecarlo(args) -> int:
     config = CampaignConfig(env_id, factory, _env_kwargs(args), args.converge_km, args.controller)
     summary = run_campaign(config, args.runs, args.out, seed0=args.seed, workers=args.workers,
                            scheduler=args.scheduler)  # fmt: skip
-    rows = [r for r in _read_rows(Path(args.out) / "runs.csv")
+    rows = [r for r in read_runs(Path(args.out) / "runs.csv")
             if args.seed <= r["seed"] < args.seed + args.runs]  # fmt: skip
     plot_campaign(rows, summary, Path(args.out) / "histograms.png")
     print(f"{env_id}, {args.controller}: {summary['runs']} runs x {args.revs:g} revolutions "

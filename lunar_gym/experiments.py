@@ -42,7 +42,9 @@ from lunar_gym.rollout import Rollout, rollout
 __all__ = [
     "CampaignConfig",
     "RUN_COLUMNS",
+    "TIMING_COLUMNS",
     "convergence_days",
+    "read_runs",
     "run_campaign",
     "run_one",
     "sweep",
@@ -111,7 +113,8 @@ def run_one(seed: int, config: CampaignConfig) -> dict:
     return {k: row[k] for k in RUN_COLUMNS}
 
 
-def _read_rows(path: Path) -> list[dict]:
+def read_runs(path: Path) -> list[dict]:
+    """The complete rows of a ``runs.csv`` (a line cut by a crash is left out: that run is redone)."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
@@ -201,7 +204,7 @@ def run_campaign(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "runs.csv"
-    done = {r["seed"]: r for r in _read_rows(path)}
+    done = {r["seed"]: r for r in read_runs(path)}
     seeds = [seed0 + i for i in range(runs)]
     todo = [s for s in seeds if s not in done]
     log.info("%d of %d runs already in %s; %d to go", runs - len(todo), runs, path, len(todo))

@@ -15,7 +15,7 @@ from lunar_gym.experiments import (
     RUN_COLUMNS,
     TIMING_COLUMNS,
     CampaignConfig,
-    _read_rows,
+    read_runs,
     run_campaign,
 )
 
@@ -43,7 +43,7 @@ def serial(tmp_path_factory):
 
 def test_campaign_files_and_summary(serial):
     out, summary = serial
-    rows = _read_rows(out / "runs.csv")
+    rows = read_runs(out / "runs.csv")
     assert [r["seed"] for r in rows] == [0, 1, 2, 3]
     assert json.loads((out / "summary.json").read_text()) == summary
     for key in ("env", "runs", "revolutions", "success_rate", "dv_total_mps_median",
@@ -54,15 +54,15 @@ def test_campaign_files_and_summary(serial):
 
 def test_process_pool_and_dask_give_the_serial_results(serial, tmp_path):
     out, _ = serial
-    want = _untimed(_read_rows(out / "runs.csv"))
+    want = _untimed(read_runs(out / "runs.csv"))
     run_campaign(CONFIG, 4, tmp_path / "pool", workers=2, progress=False)
-    assert _untimed(_read_rows(tmp_path / "pool" / "runs.csv")) == want
+    assert _untimed(read_runs(tmp_path / "pool" / "runs.csv")) == want
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:  # fmt: skip
         run_campaign(CONFIG, 4, tmp_path / "dask", scheduler=cluster.scheduler_address,
                      progress=False)  # fmt: skip
-    assert _untimed(_read_rows(tmp_path / "dask" / "runs.csv")) == want
+    assert _untimed(read_runs(tmp_path / "dask" / "runs.csv")) == want
 
 
 def test_a_rerun_skips_finished_seeds_and_redoes_a_cut_line(serial, tmp_path):
@@ -74,7 +74,7 @@ def test_a_rerun_skips_finished_seeds_and_redoes_a_cut_line(serial, tmp_path):
     with path.open() as f:
         seeds = [int(r["seed"]) for r in csv.DictReader(f)]
     assert sorted(seeds) == [0, 1, 2, 3] and seeds[:2] == [0, 1]  # 2 and 3 run again, once each
-    assert _untimed(_read_rows(path)) == _untimed(_read_rows(out / "runs.csv"))
+    assert _untimed(read_runs(path)) == _untimed(read_runs(out / "runs.csv"))
 
 
 @pytest.mark.parametrize(

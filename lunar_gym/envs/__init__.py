@@ -12,7 +12,13 @@ import gymnasium as gym
 from lunar_gym.envs.family_keeping import FamilyKeepingEnv
 from lunar_gym.envs.vector import FamilyKeepingVectorEnv
 
-__all__ = ["FamilyKeepingEnv", "FamilyKeepingVectorEnv", "ENV_IDS", "register_envs"]
+__all__ = [
+    "FamilyKeepingEnv",
+    "FamilyKeepingVectorEnv",
+    "ENV_IDS",
+    "register_envs",
+    "resolve_env_id",
+]
 
 ENV_IDS = {
     "lunar_gym/FamilyKeeping-v0": {},
@@ -36,6 +42,15 @@ def register_envs() -> None:
             vector_entry_point="lunar_gym.envs.vector:FamilyKeepingVectorEnv",
             kwargs=dict(kwargs),
         )
+
+
+def resolve_env_id(env_id: str) -> str:
+    """The registered id for ``env_id`` (``L2Halo-v0`` or ``lunar_gym/L2Halo-v0``), or a
+    ``ValueError`` naming the registered ones."""
+    full = env_id if "/" in env_id else f"lunar_gym/{env_id}"
+    if full not in ENV_IDS:
+        raise ValueError(f"unknown env {env_id!r}; registered: {', '.join(ENV_IDS)}")
+    return full
 
 
 register_envs()

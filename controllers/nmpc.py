@@ -83,7 +83,7 @@ DEFAULT_SUBSTEPS = {"lyapunov": 10, "halo": 10, "nrho": 50}
 
 _ARMIJO = 1e-4
 _BACKTRACKS = 12
-_P_COEF = 14  # index of the first model coefficient in the parameter vector
+_P_COEF = 16  # index of the first model coefficient in the parameter vector
 # first-order decrease (cost units: km^2) below which iterating gains nothing: 1e-6 km^2 is the
 # R-cost of a 0.03 mm/s change of impulse under the paper's weights
 _STALL = 1e-6
@@ -170,6 +170,13 @@ class FamilyNMPC:
         libration point by delta = -U^-1 a (U the effective potential's Hessian there: 50-180 km
         per 1e-3 LU/TU^2 near L2), so on the displaced family the bias does part of the station
         keeping. None: the family itself.
+    tube_radius_km : float, optional
+        Beyond the paper: a tube cost. Each stage term ||L e||^2 of J becomes
+        eps ||L e||^2 + softplus(||L e|| - radius)^2 (km; smoothed over a tenth of the radius, at
+        least 0.5 km; eps = ``tube_inner_weight``, 0.05), so inside the radius the spacecraft is
+        only weakly pulled to the family and the impulses are spent near the edge; the terminal term
+        stays the paper's. (Without the weak quadratic, eps = 0, nothing ties the plan to one orbit
+        inside the tube and it failed in every episode.) None: the paper's cost.
     """
 
     def __init__(
@@ -190,6 +197,8 @@ class FamilyNMPC:
         velocity_gate_mps: float | None = 0.2,
         use_bias_estimate: bool = False,
         bias_offset_km: float | None = None,
+        tube_radius_km: float | None = None,
+        tube_inner_weight: float = 0.05,
     ):
         base = getattr(env, "unwrapped", env)
         for attr in ("model", "system", "config", "decode_observation", "decode_control_interval"):
@@ -249,6 +258,17 @@ class FamilyNMPC:
                     f"tube), got {bias_offset_km!r}"
                 )
         self.bias_offset_km = None if bias_offset_km is None else float(bias_offset_km)
+        if tube_radius_km is not None and not (
+            math.isfinite(tube_radius_km) and 0 < tube_radius_km < cfg.tube_radius_km
+        ):
+            raise ValueError(
+                f"tube_radius_km must be None or in (0, {cfg.tube_radius_km}) (the env's tube), got "
+                f"{tube_radius_km!r}"
+            )
+        if not (math.isfinite(tube_inner_weight) and 0 < tube_inner_weight <= 1):
+            raise ValueError(f"tube_inner_weight must be in (0, 1], got {tube_inner_weight!r}")
+        self.tube_radius_km = None if tube_radius_km is None else float(tube_radius_km)
+        self.tube_inner_weight = float(tube_inner_weight)
         hxx, hyy, hzz, hxy, hxz, hyz = dynamics.cr3bp_potential_hessian(
             self.model.libration_point_x, 0.0, 0.0, self.system.mu
         )
@@ -281,6 +301,26 @@ class FamilyNMPC:
         p = ca.MX.sym("p", self._n_par)
         x0, ts, unit, acc = p[:6], p[6], p[7], p[8:11]
         offset = ca.vertcat(p[11:14], 0, 0, 0)  # the target's displacement from the family, LU
+        radius, width = p[14], p[15]  # the tube cost's radius and smoothing (km)
+        tube = self.tube_radius_km is not None
+        inner = math.sqrt(self.tube_inner_weight)
+
+        def stage(v, j_v, terminal):
+            """Residual rows (and their Jacobian rows, given j_v = dv/dw) of one state term: v,
+            or with the tube cost [sqrt(eps) v, v psi(|v|)] where |v psi| = softplus(|v| - radius)
+            smoothed over ``width``: a weak quadratic inside the tube, the paper's outside."""
+            if not tube or terminal:
+                return [v], ([j_v] if j_v is not None else None)
+            d = ca.sqrt(ca.sumsqr(v) + 1e-6)
+            z = (d - radius) / width
+            sp = width * (ca.log1p(ca.exp(-ca.fabs(z))) + ca.fmax(z, 0))
+            psi = sp / d
+            rows = [inner * v, v * psi]
+            if j_v is None:
+                return rows, None
+            dpsi = (1.0 / (1.0 + ca.exp(-z)) - psi) / d  # d psi / d |v|
+            return rows, [inner * j_v, psi * j_v + (dpsi / d) * ca.mtimes(v, ca.mtimes(v.T, j_v))]
+
         coef = ca.reshape(p[_P_COEF:], 6, n_terms)
         scale = 1.0 / self.system.from_km(1.0)  # residuals in km
         lq, lqt, lr = (ca.DM(v) * scale for v in (self._lq, self._lqt, self._lr))
@@ -302,7 +342,8 @@ class FamilyNMPC:
             dv, _ = impulse(i)
             x = step(x, dv, ts, acc)
             b = basis(s[min(i, n_chi - 1)], nus[i])[0]
-            res.append(ca.mtimes(lqt if i == n_p else lq, x - ca.mtimes(coef, b) - offset))
+            v = ca.mtimes(lqt if i == n_p else lq, x - ca.mtimes(coef, b) - offset)
+            res += stage(v, None, i == n_p)[0]
         res += [ca.mtimes(lr, u[:, i] * unit) for i in range(nc)]
         r = ca.vertcat(*res)
         cost = ca.Function("nmpc_cost", [w, p], [ca.sumsqr(r)], ["w", "p"], ["f"])
@@ -320,12 +361,14 @@ class FamilyNMPC:
             j_chi = min(i, n_chi - 1)
             b, b_s, b_nu = basis(s[j_chi], nus[i])
             l = lqt if i == n_p else lq
-            rows_r.append(ca.mtimes(l, x - ca.mtimes(coef, b) - offset))
             d_s = ca.MX.zeros(6, n_chi)
             d_s[:, j_chi] = -ca.mtimes(coef, b_s)
             d_nu = ca.MX.zeros(6, n_p + 1)
             d_nu[:, i] = -ca.mtimes(coef, b_nu)
-            blocks.append(ca.mtimes(l, ca.horzcat(g_u, d_s, d_nu)))
+            v = ca.mtimes(l, x - ca.mtimes(coef, b) - offset)
+            rows_i, jac_i = stage(v, ca.mtimes(l, ca.horzcat(g_u, d_s, d_nu)), i == n_p)
+            rows_r += rows_i
+            blocks += jac_i
         for i in range(nc):
             rows_r.append(ca.mtimes(lr, u[:, i] * unit))
             blk = ca.MX.zeros(3, n)
@@ -356,7 +399,7 @@ class FamilyNMPC:
         )  # fmt: skip
         tag = (
             f"nmpc_{self.model.kind}_{'var' if n_chi > 1 else 'one'}_np{n_p}_nc{nc}_"
-            f"nt{self.substeps}_{self.past_nc}"
+            f"nt{self.substeps}_{self.past_nc}{'_tube' if self.tube_radius_km else ''}"
         )
         self._c = None
         if self.solver == "gauss_newton":
@@ -453,6 +496,8 @@ class FamilyNMPC:
         p[:6], p[6], p[7] = x, ts, self._dv_unit
         p[8:11] = self._decode_bias(o) if self.use_bias_estimate else 0.0
         p[11:14] = self._offset(p[8:11])
+        if self.tube_radius_km is not None:
+            p[14], p[15] = self.tube_radius_km, max(0.1 * self.tube_radius_km, 0.5)
         guess = self._guess(row, x, ts, chi_obs, nu_obs, j, centre, half)
         n_u, n_chi = self._n_u, self._n_chi
         lb, ub = self._lb, self._ub

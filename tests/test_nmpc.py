@@ -35,6 +35,8 @@ def _problem(policy, obs):
     j = policy._piece_of(chi)
     centre, half = policy._set_piece(j)
     policy._p[:6], policy._p[6], policy._p[7], policy._p[8:14] = x, ts, policy._dv_unit, 0.0
+    if policy.tube_radius_km is not None:
+        policy._p[14], policy._p[15] = policy.tube_radius_km, 0.1 * policy.tube_radius_km
     return policy._guess(_Row(), x, ts, chi, nu, j, centre, half)
 
 
@@ -62,6 +64,7 @@ def test_codegen_round_trip_and_cache(tmp_path, monkeypatch):
         {"strategy": "fixed_chi"},
         {"strategy": "variable_chi", "past_nc": "coast", "np_": 4, "nc": 2},
         {"strategy": "fixed_chi", "np_": 3, "nc": 3, "q": np.diag([1, 2, 3, 0.1, 0.2, 0.3])},
+        {"strategy": "fixed_chi", "tube_radius_km": 5.0},
     ],
 )
 def test_residual_jacobian_matches_finite_differences(halo_env, kw):
@@ -229,6 +232,8 @@ def test_predict_follows_the_sb3_protocol(halo_env):
         ({"velocity_gate_mps": -1.0}, "velocity_gate_mps"),
         ({"use_bias_estimate": True}, "estimate_bias=True"),
         ({"bias_offset_km": 30.0}, "use_bias_estimate"),
+        ({"tube_radius_km": 500.0}, "tube_radius_km"),
+        ({"tube_radius_km": 20.0, "tube_inner_weight": 0.0}, "tube_inner_weight"),
     ],
 )
 def test_bad_arguments_fail_at_construction(halo_env, kw, match):

@@ -148,6 +148,22 @@ def _columns(array: str, key):
     return property(lambda self: getattr(self, array)[:, key])
 
 
+class ObservationDecoders:
+    """The decoding helpers both envs offer (they hold their simulator as ``_sim``)."""
+
+    def decode_observation(self, obs) -> np.ndarray:
+        """The estimated state(s) (6,) or (N, 6), nondimensional, encoded in observation(s)."""
+        return decode_observation(obs, self._sim.model, self._sim.scales)
+
+    def decode_bias(self, obs) -> np.ndarray:
+        """The filter's bias estimate (LU/TU^2) in observation(s) (``estimate_bias=True`` only)."""
+        return decode_bias(obs)
+
+    def decode_control_interval(self, obs):
+        """The episode's control interval Ts (TU) encoded in observation(s) (entry 18)."""
+        return decode_control_interval(obs, self._sim.nominal_interval)
+
+
 class Simulator:
     """N episodes of the family-keeping problem, advanced together (see the module docstring)."""
 

@@ -8,19 +8,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lunar_gym.envs.core import (
-    EnvConfig,
-    Simulator,
-    decode_bias,
-    decode_control_interval,
-    decode_observation,
-)
+from lunar_gym.envs.core import EnvConfig, ObservationDecoders, Simulator
 from lunar_gym.envs.render import Renderer
 
 __all__ = ["FamilyKeepingEnv"]
 
 
-class FamilyKeepingEnv(gym.Env):
+class FamilyKeepingEnv(ObservationDecoders, gym.Env):
     """
     ## Description
 
@@ -177,18 +171,6 @@ class FamilyKeepingEnv(gym.Env):
     def control_interval(self) -> float:
         """Ts of the current episode, TU."""
         return float(self._sim.dt[0])
-
-    def decode_observation(self, obs) -> np.ndarray:
-        """The estimated state (6,) (nondimensional) encoded in an observation."""
-        return decode_observation(obs, self._sim.model, self._sim.scales)
-
-    def decode_bias(self, obs):
-        """The filter's bias estimate (LU/TU^2) in an observation (``estimate_bias=True`` only)."""
-        return decode_bias(obs)
-
-    def decode_control_interval(self, obs):
-        """The episode's control interval Ts (TU) encoded in an observation (entry 18)."""
-        return decode_control_interval(obs, self._sim.nominal_interval)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -11,18 +11,12 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from lunar_gym.envs.core import (
-    EnvConfig,
-    Simulator,
-    decode_bias,
-    decode_control_interval,
-    decode_observation,
-)
+from lunar_gym.envs.core import EnvConfig, ObservationDecoders, Simulator
 
 __all__ = ["FamilyKeepingVectorEnv"]
 
 
-class FamilyKeepingVectorEnv(VectorEnv):
+class FamilyKeepingVectorEnv(ObservationDecoders, VectorEnv):
     """``num_envs`` copies of :class:`~lunar_gym.envs.FamilyKeepingEnv` in one batch.
 
     Made by ``gym.make_vec(id, num_envs, vectorization_mode="vector_entry_point", **kwargs)`` with the
@@ -65,18 +59,6 @@ class FamilyKeepingVectorEnv(VectorEnv):
     @property
     def model(self):
         return self._sim.model
-
-    def decode_observation(self, obs) -> np.ndarray:
-        """Estimated states (N, 6) from a batch of observations."""
-        return decode_observation(obs, self._sim.model, self._sim.scales)
-
-    def decode_bias(self, obs):
-        """The filter's bias estimate (LU/TU^2) in an observation (``estimate_bias=True`` only)."""
-        return decode_bias(obs)
-
-    def decode_control_interval(self, obs):
-        """The episode's control interval Ts (TU) encoded in an observation (entry 18)."""
-        return decode_control_interval(obs, self._sim.nominal_interval)
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:

@@ -415,7 +415,7 @@ class FamilyNMPC:
             self._ipopt = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
         self._p = np.zeros(self._n_par)
         self._piece_params = [None] * len(self.model.pieces)
-        # numeric copies for the cold start
+        # the solver's bounds, refilled at every step
         self._lb = np.empty(n)
         self._ub = np.empty(n)
 

@@ -96,25 +96,23 @@ def _vec_env(env_id, n, seed, env_kwargs):
     return venv
 
 
-class _Progress:
-    """A tqdm bar over the training steps (SB3's own needs ``rich``)."""
+def _progress_callback(total, initial, enabled):
+    """A tqdm bar over the training steps, as an SB3 callback (SB3's own bar needs ``rich``)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
 
-    def __new__(cls, total, initial, enabled):
-        from stable_baselines3.common.callbacks import BaseCallback
-        from tqdm.auto import tqdm
+    class Bar(BaseCallback):
+        def _on_training_start(self):
+            self.bar = tqdm(total=total, initial=initial, unit="step", disable=not enabled)
 
-        class Bar(BaseCallback):
-            def _on_training_start(self):
-                self.bar = tqdm(total=total, initial=initial, unit="step", disable=not enabled)
+        def _on_step(self):
+            self.bar.update(self.training_env.num_envs)
+            return True
 
-            def _on_step(self):
-                self.bar.update(self.training_env.num_envs)
-                return True
+        def _on_training_end(self):
+            self.bar.close()
 
-            def _on_training_end(self):
-                self.bar.close()
-
-        return Bar()
+    return Bar()
 
 
 def train(
@@ -138,11 +136,10 @@ def train(
     """
     import sys
 
-    sb3 = _sb3()
+    cls = _algo_class(algo)  # also checks that the rl extra is installed
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
-    cls = _algo_class(algo)
     env_id = resolve_env_id(env_id)
     if not (isinstance(steps, int) and steps > 0):
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
@@ -189,7 +186,7 @@ def train(
                          eval_freq=max(eval_freq // n_envs, 1), best_model_save_path=str(out),
                          deterministic=True, verbose=0),
             SaveLast(),
-            _Progress(steps, done, sys.stderr.isatty() if progress is None else progress),
+            _progress_callback(steps, done, sys.stderr.isatty() if progress is None else progress),
         ])  # fmt: skip
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False)
     _save(model, venv, out)
@@ -200,7 +197,6 @@ def train(
         model.save(str(out / "best.zip"))
     venv.close()
     eval_env.close()
-    del sb3
     return model
 
 

@@ -2,7 +2,7 @@
 
     python benchmarks/nmpc_fuel.py [--envs L2Halo-v0,...] [--disturbances paper,paper_biased]
                                    [--seeds 5] [--revs 10] [--past-nc hold,coast]
-                                   [--bases default,paper] [--json out.json]
+                                   [--bases default,paper] [--solver rti] [--json out.json]
 
 For every env, disturbance and past-Nc rule, each strategy flies the same seeds (same initial
 states, same disturbance draws, same measurement noise: the env's generators depend on the seed
@@ -10,7 +10,7 @@ only, never on the actions). Prints total dV (mean over seeds, m/s), the ratio o
 dV to ``reference_trajectory``'s, the mean and largest distance to the family (a dV means
 something only next to the accuracy it buys), successes and the median solve time. ``--bases``
 flies the family model's default basis and/or the paper's MPR basis (env argument ``basis``: the
-env's distances and the NMPC's prediction both use it). Targets (issue 4): fixed_chi / reference_trajectory <= 0.7 under ``paper`` on
+env's distances and the NMPC's prediction both use it); ``--solver`` the NMPC's solver. Targets (issue 4): fixed_chi / reference_trajectory <= 0.7 under ``paper`` on
 L2Halo-v0; variable_chi within 10% of fixed_chi.
 """
 
@@ -47,10 +47,12 @@ def main() -> None:
     ap.add_argument("--revs", type=float, default=10)
     ap.add_argument("--np", type=int, default=None, help="prediction horizon (default by family)")
     ap.add_argument("--nc", type=int, default=None, help="control horizon (default by family)")
+    ap.add_argument("--solver", default="gauss_newton", help="gauss_newton, rti or ipopt")
     ap.add_argument("--json")
     args = ap.parse_args()
     rows = []
     horizons = {k: v for k, v in (("np_", args.np), ("nc", args.nc)) if v is not None}
+    horizons["solver"] = args.solver
     t0 = time.perf_counter()
     print(f"{'env':15} {'disturbance':13} {'basis':7} {'past Nc':7} {'strategy':21} {'dV m/s':>8} "
           f"{'/ref':>6} {'dmean km':>8} {'dmax km':>8} {'ok':>4} {'solve ms':>8}")  # fmt: skip
@@ -67,7 +69,7 @@ def main() -> None:
             dv = statistics.mean(r["dv_total_mps"] for r in runs)
             row = {
                 "env": env_id, "disturbance": dist, "basis": basis, "past_nc": past,
-                "strategy": st, "seeds": args.seeds, "revolutions": args.revs,
+                "strategy": st, "solver": args.solver, "seeds": args.seeds, "revolutions": args.revs,
                 "dv_total_mps": dv, "dv_ratio_to_reference": dv / ref_dv,
                 "distance_mean_km": statistics.mean(r["distance_mean_km"] for r in runs),
                 "distance_max_km": max(r["distance_max_km"] for r in runs),

@@ -1,7 +1,8 @@
 """Solve time of the NMPC against a plain CasADi ``Opti`` + IPOPT transcription of the same problem.
 
     python benchmarks/nmpc_speed.py [--env lunar_gym/L2Halo-v0] [--revs 2] [--seed 0]
-                                    [--configs A,D] [--no-baseline] [--compare REF]
+                                    [--configs A,D] [--solvers gauss_newton,rti]
+                                    [--no-baseline] [--compare REF]
 
 For each configuration (A: N_T 10, Np 6, Nc 2; D: N_T 50, Np 10, Nc 4) a closed loop with the
 default solver (generated-C Gauss-Newton) runs for ``--revs`` revolutions; its solve time per impulse
@@ -14,6 +15,9 @@ or IPOPT stops at the initial guess (measured_floors.md). The first baseline sol
 sub-manifold, which builds the solver, is left out of its timings. Prints medians, the speed ratio
 (target >= 100x) and the largest difference between the two solvers' first impulses.
 ``--no-baseline`` times the fast solver alone (as ``--compare REF`` does, against another tree).
+``--solvers`` also times the real-time iteration (``solver="rti"``) on the same closed loop, with its
+ratio to the full Gauss-Newton solve's median in the same run and the share of samples that kept
+the single iteration (target, issue 13: RTI median <= 0.1 ms at configuration A).
 """
 
 from __future__ import annotations
@@ -39,8 +43,8 @@ def closed_loop(env, policy, revs, seed):
     problems = []
     real = policy._solve
 
-    def recording(w0):
-        out = real(w0)
+    def recording(w0, *args):
+        out = real(w0, *args)
         problems.append((w0.copy(), policy._p.copy(), policy._lb.copy(), policy._ub.copy(),
                          out[0].copy()))  # fmt: skip
         return out
@@ -48,17 +52,19 @@ def closed_loop(env, policy, revs, seed):
     policy._solve = recording
     obs, _ = env.reset(seed=seed)
     policy.reset()
-    times, pieces = [], []
+    times, pieces, single = [], [], []
     steps = int(round(revs * env.unwrapped.config.impulses_per_rev))
     for _ in range(steps):
         t0 = time.perf_counter()
         action, _ = policy.predict(obs)
         times.append((time.perf_counter() - t0) * 1e3)
         pieces.append(policy.last_info[0]["submanifold"])
+        single.append(policy.last_info[0].get("rti", False))
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             break
     policy._solve = real
+    policy.rti_share = sum(single) / max(len(single), 1)
     return times, [p[:4] + (j, p[4]) for p, j in zip(problems, pieces, strict=True)]
 
 
@@ -131,12 +137,15 @@ def main(argv=None) -> None:
     ap.add_argument("--revs", type=float, default=2.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--configs", default="A,D")
+    ap.add_argument("--solvers", default="gauss_newton,rti",
+                    help="solvers timed on the same loop (the first is the baseline's)")  # fmt: skip
     ap.add_argument("--no-baseline", action="store_true", help="time the fast solver only")
     args = ap.parse_args(argv)
     env = gym.make(args.env, revolutions=max(args.revs, 1.0))
+    first, *others = args.solvers.split(",")
     for name in args.configs.split(","):
         n_t, n_p, n_c = CONFIGS[name]
-        policy = FamilyNMPC(env, np_=n_p, nc=n_c, substeps=n_t)
+        policy = FamilyNMPC(env, np_=n_p, nc=n_c, substeps=n_t, solver=first)
         closed_loop(env, policy, 0.25, args.seed)  # warm-up (compile, numba caches)
         times, problems = closed_loop(env, policy, args.revs, args.seed)
         fast_med = statistics.median(times)
@@ -144,8 +153,17 @@ def main(argv=None) -> None:
         record(f"config {name} solve median, ms", fast_med, "ms", higher_is_better=False)
         record(f"config {name} solve p95, ms", fast_p95, "ms", higher_is_better=False)
         print(f"config {name}: N_T {n_t}, Np {n_p}, Nc {n_c}; {len(times)} impulses of {args.env}")
-        print(f"  generated-C Gauss-Newton (at the call site): median {fast_med:.3f} ms, "
+        print(f"  {first} (generated C, at the call site): median {fast_med:.3f} ms, "
               f"p95 {fast_p95:.3f} ms")  # fmt: skip
+        for other in others:
+            pol = FamilyNMPC(env, np_=n_p, nc=n_c, substeps=n_t, solver=other)
+            closed_loop(env, pol, 0.25, args.seed)
+            t_other, _ = closed_loop(env, pol, args.revs, args.seed)
+            med = statistics.median(t_other)
+            record(f"config {name} {other} solve median, ms", med, "ms", higher_is_better=False)
+            print(f"  {other}: median {med:.3f} ms, p95 {float(np.percentile(t_other, 95)):.3f} "
+                  f"ms, {med / fast_med:.2f}x {first}'s median in this run; "
+                  f"{100 * pol.rti_share:.0f}% of the samples kept one iteration")  # fmt: skip
         if args.no_baseline:
             continue
         base = OptiBaseline(policy)

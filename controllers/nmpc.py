@@ -46,6 +46,15 @@ of its source (:mod:`controllers.codegen`); Python only loops. Converged when th
 ``tol`` in the scaled variables or the first-order decrease it offers is below 1e-6 km^2. ``"ipopt"``: the same NLP (the same residual function) solved by
 IPOPT with an exact Hessian, warm-started, for comparison.
 
+``"rti"``: real-time iteration, one Gauss-Newton iteration per sample (the same generated
+function) from the shifted previous plan, as in the RTI schemes of the NMPC literature (Diehl,
+Bock & Schloeder 2005) but without their split into a preparation and a feedback phase (the
+function linearises at the current estimate, so it runs after the measurement). The step is kept
+when the cost falls by at least half of what the Gauss-Newton model predicts for it (``f0 -
+f(w + d) >= -slope / 4``, a trust-region style agreement test); when it does not (the iteration
+is not contracting: the problem moved too far from the last plan's), on a cold start, and after
+any fallback, the full Gauss-Newton solve runs instead (``last_info``: ``"rti": False``).
+
 Scaling: impulses in units of ``dv_max_mps`` (bounds +-1), chi in the piece coordinate (bounds
 +-1), nu in radians; the residual is in km (the cost is J / (1 km)^2 -- the same minimiser).
 
@@ -85,7 +94,7 @@ __all__ = [
 #: The strategies (see the module docstring); ``fixed_chi`` is the paper's.
 STRATEGIES = ("fixed_chi", "variable_chi", "fixed_orbit", "reference_trajectory")
 #: The solvers (see the module docstring, "Solvers").
-SOLVERS = ("gauss_newton", "ipopt")
+SOLVERS = ("gauss_newton", "ipopt", "rti")
 PAST_NC = ("hold", "coast")
 
 #: (Np, Nc) per family kind, from a sweep of the fuel benchmark (``benchmarks/nmpc_fuel.py --np N
@@ -192,7 +201,8 @@ class FamilyNMPC:
         Impulse bound per axis, m/s (default and maximum: the env's ``dv_max_mps``).
     past_nc : {"hold", "coast"}
         The impulse past the control horizon (see the module docstring).
-    solver : {"gauss_newton", "ipopt"}
+    solver : {"gauss_newton", "ipopt", "rti"}
+        The solver (see the module docstring, "Solvers").
     max_iter : int
         Iterations per solve (30); more means not converged (the fallback applies).
     max_solve_ms : float, optional
@@ -348,8 +358,13 @@ class FamilyNMPC:
         self._rows: list[_Row] = []
         self.last_info: list[dict] = []
         self._build()
-        # load the model's compiled kernels now, so the first solve is timed like the others
-        self._phase_table(float(np.mean(self.model.chi_range)), 0.0)
+        # load every compiled kernel a step uses now (numba loads each from its cache at first
+        # call: 30-100 ms), so the first solves are timed like the others
+        chi = float(np.mean(self.model.chi_range))
+        self._phase_table(chi, 0.0)
+        x = np.asarray(self.model.evaluate(chi, 0.0), dtype=np.float64).reshape(6)
+        self.model.project(dynamics.rk4_flow(x, 1e-3, self.substeps, self.system.mu), chi, 0.0)
+        self.model.submanifold_of(chi)
 
     # ------------------------------------------------------------------ transcription
     def _build(self) -> None:
@@ -480,7 +495,7 @@ class FamilyNMPC:
             f"{'_anchor' if self.chi_weight > 0 else ''}"
         )
         self._c = None
-        if self.solver == "gauss_newton":
+        if self.solver in ("gauss_newton", "rti"):
             self._c = compile_functions([gn, cost], tag)
             self._gn, self._cost = self._c["nmpc_gn_step"], self._c["nmpc_cost"]
         else:
@@ -599,10 +614,13 @@ class FamilyNMPC:
         else:
             lb[n_u + n_chi :] = nu_guess - math.pi
             ub[n_u + n_chi :] = nu_guess + math.pi
-        sol, status, iters, cost = self._solve(guess)
+        rti = self.solver == "rti" and row.w is not None and row.piece == j
+        sol, status, iters, cost = self._solve(guess, rti)
         info = {"status": status, "iterations": iters, "cost": cost, "submanifold": j,
                 "velocity_gated": gated}  # fmt: skip
-        if status == "converged":
+        if self.solver == "rti":
+            info["rti"] = status == "rti"
+        if status in ("converged", "rti"):
             w = sol
         elif row.w is not None:  # the shifted previous plan
             w = self._shift(row.w)
@@ -681,7 +699,9 @@ class FamilyNMPC:
         nus -= 2 * math.pi * round(nus[0] / (2 * math.pi))
         return g
 
-    def _solve(self, w0: np.ndarray):
+    def _solve(self, w0: np.ndarray, rti: bool = False):
+        """The solve from ``w0``: (w, status, iterations, cost). With ``rti`` one real-time
+        iteration is tried first (status ``"rti"``), the full Gauss-Newton solve when it fails."""
         if self.solver == "ipopt":
             return self._solve_ipopt(w0)
         gn, cost = self._gn, self._cost
@@ -690,6 +710,14 @@ class FamilyNMPC:
         gn.inputs[3][:] = self._ub
         cost.inputs[1][:] = self._p
         w = np.clip(w0, self._lb, self._ub)
+        if rti:
+            gn.inputs[0][:] = w
+            gn.inputs[4][0] = 0.0
+            gn()
+            d = gn.outputs[0]
+            f0, slope, f_new = gn.outputs[1][0], gn.outputs[2][0], gn.outputs[3][0]
+            if np.all(np.isfinite(d)) and math.isfinite(f_new) and f0 - f_new >= -0.25 * slope:
+                return w + d, "rti", 1, f_new
         f = math.nan
         damping = 0.0
         deadline = (

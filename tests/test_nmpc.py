@@ -203,9 +203,9 @@ def test_solver_failures_fall_back_and_the_episode_goes_on(halo_env, monkeypatch
     real = policy._solve
     calls = {"n": 0}
 
-    def flaky(w0):
+    def flaky(w0, *args):
         calls["n"] += 1
-        w, status, it, f = real(w0)
+        w, status, it, f = real(w0, *args)
         if calls["n"] == 1 or calls["n"] % 4 == 0:
             return w * np.nan, "non_finite", it, math.nan
         return w, status, it, f
@@ -230,6 +230,46 @@ def test_solver_failures_fall_back_and_the_episode_goes_on(halo_env, monkeypatch
     assert fallbacks >= 6
     r = rollout(halo_env, policy, seed=0)  # the summary counts them
     assert r.summary["solver_failures"] > 0 and r.success
+
+
+def test_real_time_iteration_flies_like_the_full_solver_and_falls_back(halo_env):
+    full, rti = FamilyNMPC(halo_env), FamilyNMPC(halo_env, solver="rti")
+    a, b = rollout(halo_env, full, seed=1), rollout(halo_env, rti, seed=1)
+    assert a.success and b.success
+    assert b.summary["dv_total_mps"] == pytest.approx(a.summary["dv_total_mps"], rel=0.03)
+    assert b.summary["distance_mean_km"] == pytest.approx(a.summary["distance_mean_km"], rel=0.03)
+
+    class Spoiled:  # the generated step, made to report a rise in cost once when armed
+        def __init__(self, real):
+            self.real, self.inputs, self.outputs, self.armed = (
+                real,
+                real.inputs,
+                real.outputs,
+                False,
+            )
+
+        def __call__(self):
+            self.real()
+            if self.armed:
+                self.armed = False
+                self.outputs[3][0] = self.outputs[1][0] + 1.0
+
+    rti._gn = Spoiled(rti._gn)
+    obs, _ = halo_env.reset(seed=2)
+    rti.reset()
+    action, _ = rti.predict(obs)  # a cold start: the full solve
+    assert rti.last_info[0]["rti"] is False and rti.last_info[0]["status"] == "converged"
+    used = []
+    for k in range(20):
+        obs, _, terminated, _, _ = halo_env.step(action)
+        assert not terminated
+        rti._gn.armed = k == 10  # this step's iteration does not contract: the full solve runs
+        action, _ = rti.predict(obs)
+        info = rti.last_info[0]
+        used.append(info["rti"])
+        assert info["status"] == ("rti" if info["rti"] else "converged")
+        assert info["iterations"] == 1 or not info["rti"]
+    assert used[10] is False and sum(used) >= 15
 
 
 @pytest.mark.parametrize("solver", ["gauss_newton", "ipopt"])

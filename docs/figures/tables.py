@@ -1,6 +1,6 @@
 """The README's result tables, printed as Markdown from the data files in this folder.
 
-    python docs/figures/tables.py [fuel|presets|montecarlo|compare|sweeps|chi|strategies|learned]
+    python docs/figures/tables.py [fuel|presets|montecarlo|compare|sweeps|chi|strategies|rti|learned]
     python docs/figures/tables.py fuel:fuel_paper_biased.json    # a table of another data file
 
 Each table is a view of one data file written by a command of ``make.sh``; nothing here measures.
@@ -165,6 +165,17 @@ def strategies(name="strategies_L2Halo.json"):
             )
 
 
+def rti(name="fuel_paper_rti.json", full="fuel_paper.json"):
+    """The real-time iteration against the full Gauss-Newton solve, same seeds."""
+    base = {(r["env"], r["strategy"]): r for r in _load(full) if r["basis"] == "default"}
+    print("| env | strategy | full solve: dV @ mean distance | RTI | RTI / full dV |")
+    print("|---|---|---|---|---|")
+    for r in _load(name):
+        b = base[(r["env"], r["strategy"])]
+        print(f"| {r['env']} | {r['strategy']} | {_cell(b)} | {_cell(r)} | "
+              f"{r['dv_total_mps'] / b['dv_total_mps']:.4f} |")  # fmt: skip
+
+
 def learned():
     for e in ("L2Halo", "L2NRHO", "L1Lyapunov"):
         p = HERE / f"tradeoff_{e}.json"
@@ -201,6 +212,7 @@ if __name__ == "__main__":
         "sweeps",
         "chi",
         "strategies",
+        "rti",
         "learned",
     ]
     for w in which:

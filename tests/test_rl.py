@@ -13,9 +13,9 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
 import lunar_gym  # noqa: F401,E402
+from controllers.learned import SB3Policy  # noqa: E402
 from controllers.mlp import from_sb3  # noqa: E402
 from controllers.residual import ResidualPolicy, ResidualWrapper  # noqa: E402
-from controllers.learned import SB3Policy  # noqa: E402
 from controllers.rl import distill, read_evaluations, train  # noqa: E402
 from controllers.specs import make_policy  # noqa: E402
 from lunar_gym.cli import _factory, main  # noqa: E402
@@ -195,3 +195,36 @@ def test_bad_rl_input_gives_clear_errors(tmp_path, capsys):
     for path in (out / "best.zip", out / "best.npz"):
         with pytest.raises(ValueError, match="trained for observations"):
             make_policy(str(path), other)
+
+
+SHIPPED = ["lunar_gym/L2Halo-v0", "lunar_gym/L2NRHO-v0", "lunar_gym/L1Lyapunov-v0"]
+
+
+@pytest.mark.parametrize("env_id", SHIPPED)
+def test_the_shipped_policies_load_and_fly(env_id, tmp_path):
+    """Both shipped policies of each env load from the package (``pretrained``,
+    ``pretrained:residual``); the from-scratch one keeps a revolution in the tube, and
+    ``evaluate --seed --json`` writes a row per policy with the keys of every row."""
+    from controllers.learned import POLICIES_DIR, shipped_file
+
+    manifest = json.loads((POLICIES_DIR / "manifest.json").read_text())
+    env = gym.make(env_id, revolutions=1.0)
+    for kind in ("scratch", "residual"):
+        path = shipped_file(env, kind)
+        assert path.is_file() and manifest[env_id][kind]["file"] == path.name
+    scratch = make_policy("pretrained", env)
+    r = rollout(env, scratch, seed=1000)
+    assert r.summary["success"], r.summary
+    residual = make_policy("pretrained:residual", env)
+    assert isinstance(residual, ResidualPolicy)
+    obs, _ = env.reset(seed=1000)
+    action, _ = residual.predict(obs)
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--env", env_id, "--episodes", "1", "--seed", "1000", "--revs", "0.5",
+                 "--policy", "pretrained", "--policy", "pretrained:residual", "--json",
+                 str(out)]) == 0  # fmt: skip
+    rows = json.loads(out.read_text())
+    rows = rows["rows"] if isinstance(rows, dict) else rows
+    assert [row["policy"] for row in rows] == ["pretrained", "pretrained:residual"]
+    assert len({frozenset(row) for row in rows}) == 1

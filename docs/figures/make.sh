@@ -20,6 +20,9 @@ if want fuel; then
     --json "$F/fuel_paper.json" | tee "$F/fuel_paper.txt"
   python benchmarks/nmpc_fuel.py --disturbances paper_biased --past-nc hold \
     --json "$F/fuel_paper_biased.json" | tee "$F/fuel_paper_biased.txt"
+  python benchmarks/nmpc_fuel.py --disturbances paper --past-nc hold --solver rti \
+    --strategies fixed_chi,reference_trajectory --json "$F/fuel_paper_rti.json" \
+    | tee "$F/fuel_paper_rti.txt"
 fi
 if want montecarlo; then
   lunar-gym montecarlo --env lunar_gym/L2Halo-v0 --runs 500 --revs 10 --workers 2 --out "$R/mc"
@@ -29,6 +32,9 @@ if want montecarlo; then
   cp "$R/mc/histograms.png" "$F/montecarlo_L2Halo_hist.png"
   cp "$R/mc_far/summary.json" "$F/montecarlo_L2Halo_far_summary.json"
   cp "$R/mc_far/histograms.png" "$F/montecarlo_L2Halo_far_hist.png"
+  lunar-gym montecarlo --env lunar_gym/L2Halo-v0 --runs 500 --revs 10 --workers 2 --solver rti \
+    --env-arg initial_position_sigma_km=30 --env-arg initial_velocity_sigma_mps=0.1 --out "$R/mc_far_rti"
+  cp "$R/mc_far_rti/summary.json" "$F/montecarlo_L2Halo_far_rti_summary.json"
 fi
 if want sweeps; then
   for e in L1Lyapunov L2Lyapunov L1Halo L2Halo L1NRHO L2NRHO; do
@@ -67,23 +73,53 @@ if want tradeoff; then
   cp "$R/strategies_L2Halo/tradeoff.png" "$F/strategies_L2Halo.png"
 fi
 if want training; then
-  # from scratch: SAC on three seeds, TD3 and PPO on one (10 minutes each on L2Halo-v0), SAC on
-  # the NRHO and the Lyapunov orbit (15 minutes); residual SAC on the NMPC with R = 1 (15 minutes)
+  # from scratch on L2Halo-v0, 10 minutes each: PPO (the shipped algorithm) on three seeds, SAC on
+  # two, TD3 on one; PPO on the NRHO and the Lyapunov orbit (15 minutes); residual PPO on the NMPC
+  # with R = 1 (10 minutes per env); the distilled NMPC. Two trainings ran at a time (2 cores).
   for s in 0 1 2; do
+    lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s --out "$R/ppo_L2Halo_s$s"
+  done
+  for s in 0 1; do
     lunar-gym train --algo sac --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s --out "$R/sac_L2Halo_s$s"
   done
-  for a in td3 ppo; do
-    lunar-gym train --algo $a --env lunar_gym/L2Halo-v0 --minutes 10 --seed 0 --out "$R/${a}_L2Halo_s0"
-  done
+  lunar-gym train --algo td3 --env lunar_gym/L2Halo-v0 --minutes 10 --seed 0 --out "$R/td3_L2Halo_s0"
   for e in L2NRHO L1Lyapunov; do
-    lunar-gym train --algo sac --env "lunar_gym/$e-v0" --minutes 15 --seed 0 --out "$R/sac_${e}_s0"
+    lunar-gym train --algo ppo --env "lunar_gym/$e-v0" --minutes 15 --seed 0 --out "$R/ppo_${e}_s0"
   done
   for e in L2Halo L2NRHO L1Lyapunov; do
-    lunar-gym train --algo sac --env "lunar_gym/$e-v0" --minutes 15 --seed 0 \
+    lunar-gym train --algo ppo --env "lunar_gym/$e-v0" --minutes 10 --seed 0 \
       --residual nmpc:fixed_chi,r=1 --env-arg distance_scale_km=20 --env-arg dv_scale_mps=0.1 \
       --out "$R/res_${e}_s0"
   done
   lunar-gym distill --env lunar_gym/L2Halo-v0 --out "$R/distill_L2Halo"
+fi
+if want ship; then
+  # the shipped policies: the from-scratch run and the residual run chosen per env (the README's
+  # learned-comparators section says why: per env the from-scratch run of the shipped algorithm
+  # with the best held-out training return), their best.npz copied with a manifest entry
+  python - "$R" <<'PY'
+import json, shutil, sys
+from pathlib import Path
+runs, out = Path(sys.argv[1]), Path("controllers/policies")
+chosen = {
+    "lunar_gym/L2Halo-v0": {"scratch": "ppo_L2Halo_s2", "residual": "res_L2Halo_s0"},
+    "lunar_gym/L2NRHO-v0": {"scratch": "ppo_L2NRHO_s0", "residual": "res_L2NRHO_s0"},
+    "lunar_gym/L1Lyapunov-v0": {"scratch": "ppo_L1Lyapunov_s0", "residual": "res_L1Lyapunov_s0"},
+}
+out.mkdir(exist_ok=True)
+manifest = {}
+for env_id, kinds in chosen.items():
+    for kind, run in kinds.items():
+        meta = json.loads((runs / run / "run.json").read_text())
+        name = f"{env_id.split('/')[1].removesuffix('-v0')}_{kind}.npz"
+        shutil.copy(runs / run / "best.npz", out / name)
+        manifest.setdefault(env_id, {})[kind] = {
+            "file": name, "algo": meta["algo"], "seed": meta["seed"], "steps": meta["steps"],
+            "wall_s": round(meta["wall_s"]), "residual": meta["residual"],
+            "env_kwargs": meta["env_kwargs"], "run": run,
+        }
+(out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+PY
 fi
 if want learned; then
   # the evaluation table, the trade-off against the NMPC's R curve and the learning curves, on the
@@ -91,7 +127,7 @@ if want learned; then
   for e in L2Halo L2NRHO L1Lyapunov; do
     extra=()
     [[ $e == L2Halo ]] && extra=(--policy "$R/distill_L2Halo/distilled.npz" \
-      --policy "$R/td3_L2Halo_s0/best.npz" --policy "$R/ppo_L2Halo_s0/best.npz")
+      --policy "$R/sac_L2Halo_s0/best.npz" --policy "$R/td3_L2Halo_s0/best.npz")
     lunar-gym evaluate --env "lunar_gym/$e-v0" --episodes 20 --seed 1000 --policy nmpc:fixed_chi \
       --policy pretrained --policy pretrained:residual "${extra[@]}" --json "$F/evaluate_$e.json"
     lunar-gym tradeoff --env "lunar_gym/$e-v0" --episodes 20 --seed 1000 --r 0.01,0.03,0.1,0.3,1,3 \
@@ -99,11 +135,12 @@ if want learned; then
     cp "$R/tradeoff_$e/tradeoff.json" "$F/tradeoff_$e.json"
     cp "$R/tradeoff_$e/tradeoff.png" "$F/tradeoff_$e.png"
   done
-  lunar-gym plot-training SAC="$R/sac_L2Halo_s0" SAC="$R/sac_L2Halo_s1" SAC="$R/sac_L2Halo_s2" \
-    TD3="$R/td3_L2Halo_s0" PPO="$R/ppo_L2Halo_s0" "residual SAC"="$R/res_L2Halo_s0" \
+  lunar-gym plot-training PPO="$R/ppo_L2Halo_s0" PPO="$R/ppo_L2Halo_s1" PPO="$R/ppo_L2Halo_s2" \
+    SAC="$R/sac_L2Halo_s0" SAC="$R/sac_L2Halo_s1" TD3="$R/td3_L2Halo_s0" \
+    "residual PPO"="$R/res_L2Halo_s0" \
     --reference "$F/evaluate_L2Halo.json" --title L2Halo-v0 --out "$F/training_L2Halo.png"
   for e in L2NRHO L1Lyapunov; do
-    lunar-gym plot-training SAC="$R/sac_${e}_s0" "residual SAC"="$R/res_${e}_s0" \
+    lunar-gym plot-training PPO="$R/ppo_${e}_s0" "residual PPO"="$R/res_${e}_s0" \
       --reference "$F/evaluate_$e.json" --title "$e-v0" --out "$F/training_$e.png"
   done
 fi

@@ -71,7 +71,10 @@ def presets():
 
 
 def montecarlo():
-    for name in ("montecarlo_L2Halo_summary.json", "montecarlo_L2Halo_far_summary.json"):
+    for name in ("montecarlo_L2Halo_summary.json", "montecarlo_L2Halo_far_summary.json",
+                 "montecarlo_L2Halo_far_rti_summary.json"):  # fmt: skip
+        if not (HERE / name).exists():
+            continue
         s = _load(name)
         print(
             f"{name}: runs {s['runs']}, in tube {100 * s['success_rate']:.1f}%, inside 80%: "

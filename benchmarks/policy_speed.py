@@ -46,12 +46,12 @@ def main() -> None:
                       [np.zeros(b) for _, b in shapes], ["tanh", "tanh", "identity"])  # fmt: skip
     x = rng.normal(size=(args.batch, net.n_inputs)).astype(np.float32)
 
-    def float64(obs):
-        h = (np.asarray(obs, np.float64) - net.mean) / net.scale
+    def float64(obs):  # the same network in float64, written out (its input clip, its output map)
+        h = np.clip((np.asarray(obs, np.float64) - net.mean) / net.scale, -net.clip, net.clip)
         for w, b, a in zip(net.weights, net.biases, net.activations, strict=True):
             h = h @ w + b
             h = np.tanh(h) if a == "tanh" else (np.maximum(h, 0) if a == "relu" else h)
-        return np.tanh(h)
+        return np.tanh(h) if net.output == "tanh" else np.clip(h, -1.0, 1.0)
 
     ours = rate(net, x, args.repeats)
     base = rate(float64, x, args.repeats)
@@ -70,13 +70,20 @@ def main() -> None:
             lin.weight.copy_(torch.from_numpy(w.T.astype(np.float32)))
             lin.bias.copy_(torch.from_numpy(b.astype(np.float32)))
         layers += [lin] + ([torch.nn.Tanh()] if a == "tanh" else [])
-    model = torch.nn.Sequential(*layers, torch.nn.Tanh()).eval()
-    xt = torch.from_numpy((x - net.mean.astype(np.float32)) / net.scale.astype(np.float32))
+        layers += [torch.nn.ReLU()] if a == "relu" else []
+    out = torch.nn.Tanh() if net.output == "tanh" else torch.nn.Hardtanh(-1.0, 1.0)
+    model = torch.nn.Sequential(*layers, out).eval()
+    xt = torch.from_numpy(
+        np.clip(
+            (x - net.mean.astype(np.float32)) / net.scale.astype(np.float32), -net.clip, net.clip
+        )
+    )
     with torch.inference_mode():
         tr = rate(lambda v: model(v), xt, args.repeats)
     print(f"; torch (1 thread) {tr:,.0f} ({ours / tr:.2f}x)")
     diff = np.abs(net(x) - model(xt).detach().numpy()).max()
-    print(f"largest difference from torch: {diff:.1e}")
+    diff64 = np.abs(net(x) - float64(x)).max()
+    print(f"largest difference from torch: {diff:.1e}, from float64: {diff64:.1e}")
 
 
 if __name__ == "__main__":

@@ -272,11 +272,12 @@ def plot_training(runs: dict, path, references=(), title: str = "") -> None:
                         label=f"{label} ({len(tables)} run{'s' if len(tables) > 1 else ''})")  # fmt: skip
                 if len(tables) > 1:
                     ax.fill_between(xs, ys.min(axis=0), ys.max(axis=0), color=f"C{j}", alpha=0.2)
+    styles = [(ls, c) for c in ("0.15", "0.6") for ls in ("--", ":", "-.")]
     for k, ref in enumerate(references):
+        ls, c = styles[k % len(styles)]
         for row_ax, y_key, factor in ((0, "success_rate", 100.0), (1, "dv_per_rev_mps", 1.0)):
             for col in (0, 1):
-                axes[2 * row_ax + col].axhline(factor * ref[y_key], color="0.3",
-                                               ls=("--", ":", "-.")[k % 3], lw=1,
+                axes[2 * row_ax + col].axhline(factor * ref[y_key], color=c, ls=ls, lw=1,
                                                label=ref["policy"] if col == 0 else None)  # fmt: skip
     labels = (
         ("env steps", "in the tube (%)"), ("wall time (min)", "in the tube (%)"),
@@ -286,7 +287,9 @@ def plot_training(runs: dict, path, references=(), title: str = "") -> None:
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    for ax in (axes[0], axes[2]):
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    axes[2].legend(fontsize=7)  # the dV panel: the lines of the success panel mostly overlap
     fig.suptitle(title or "learning curves (held-out evaluations)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path)

@@ -39,7 +39,8 @@ CONFIGS = {"A": (10, 6, 2), "D": (50, 10, 4)}
 
 
 def closed_loop(env, policy, revs, seed):
-    """Run the fast NMPC; record each problem it solved and its solution."""
+    """Run the fast NMPC; record each problem it solved and its solution. Returns the solve times
+    (ms), the problems and the share of samples that kept one real-time iteration."""
     problems = []
     real = policy._solve
 
@@ -64,8 +65,8 @@ def closed_loop(env, policy, revs, seed):
         if terminated or truncated:
             break
     policy._solve = real
-    policy.rti_share = sum(single) / max(len(single), 1)
-    return times, [p[:4] + (j, p[4]) for p, j in zip(problems, pieces, strict=True)]
+    problems = [p[:4] + (j, p[4]) for p, j in zip(problems, pieces, strict=True)]
+    return times, problems, sum(single) / max(len(single), 1)
 
 
 class OptiBaseline:
@@ -147,7 +148,7 @@ def main(argv=None) -> None:
         n_t, n_p, n_c = CONFIGS[name]
         policy = FamilyNMPC(env, np_=n_p, nc=n_c, substeps=n_t, solver=first)
         closed_loop(env, policy, 0.25, args.seed)  # warm-up (compile, numba caches)
-        times, problems = closed_loop(env, policy, args.revs, args.seed)
+        times, problems, _ = closed_loop(env, policy, args.revs, args.seed)
         fast_med = statistics.median(times)
         fast_p95 = float(np.percentile(times, 95))
         record(f"config {name} solve median, ms", fast_med, "ms", higher_is_better=False)
@@ -158,12 +159,12 @@ def main(argv=None) -> None:
         for other in others:
             pol = FamilyNMPC(env, np_=n_p, nc=n_c, substeps=n_t, solver=other)
             closed_loop(env, pol, 0.25, args.seed)
-            t_other, _ = closed_loop(env, pol, args.revs, args.seed)
+            t_other, _, share = closed_loop(env, pol, args.revs, args.seed)
             med = statistics.median(t_other)
             record(f"config {name} {other} solve median, ms", med, "ms", higher_is_better=False)
             print(f"  {other}: median {med:.3f} ms, p95 {float(np.percentile(t_other, 95)):.3f} "
                   f"ms, {med / fast_med:.2f}x {first}'s median in this run; "
-                  f"{100 * pol.rti_share:.0f}% of the samples kept one iteration")  # fmt: skip
+                  f"{100 * share:.0f}% of the samples kept one iteration")  # fmt: skip
         if args.no_baseline:
             continue
         base = OptiBaseline(policy)

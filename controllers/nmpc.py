@@ -52,8 +52,9 @@ Bock & Schloeder 2005) but without their split into a preparation and a feedback
 function linearises at the current estimate, so it runs after the measurement). The step is kept
 when the cost falls by at least half of what the Gauss-Newton model predicts for it (``f0 -
 f(w + d) >= -slope / 4``, a trust-region style agreement test); when it does not (the iteration
-is not contracting: the problem moved too far from the last plan's), on a cold start, and after
-any fallback, the full Gauss-Newton solve runs instead (``last_info``: ``"rti": False``).
+is not contracting: the problem moved too far from the last plan's), on a cold start (no plan
+yet) and when the sub-manifold changed, the full Gauss-Newton solve runs instead, from the same
+guess (``last_info``: ``"rti": False``).
 
 Scaling: impulses in units of ``dv_max_mps`` (bounds +-1), chi in the piece coordinate (bounds
 +-1), nu in radians; the residual is in km (the cost is J / (1 km)^2 -- the same minimiser).

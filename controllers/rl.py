@@ -17,7 +17,9 @@ wall time in this run, whichever comes first. Every ``eval_freq`` steps the curr
 wall time, success rate, dV per revolution, mean distance, episode length, return), and the best
 policy so far (by success rate, then return) is kept as ``OUT/best.zip`` and, exported, as
 ``OUT/best.npz``. ``OUT/last.zip`` (with the replay buffer of off-policy algorithms) is written
-every ``save_freq`` steps and at the end; a run with the same ``OUT`` resumes from it. A
+every ``save_freq`` steps and at the end; a run with the same ``OUT`` resumes from it (it must
+have the same algorithm, residual, env and env arguments: the best checkpoint is chosen by return,
+and returns under another reward do not compare; a new ``OUT`` starts afresh). A
 normaliser, when the defaults ask for one, is saved beside each checkpoint (``best_vecnormalize.pkl``
 next to ``best.zip``), so every checkpoint is evaluated with its own. ``OUT/run.json`` records the
 settings. ``lunar-gym plot-training RUN...`` draws the learning curves.
@@ -219,6 +221,16 @@ def train(
         if history.get("algo") not in (None, algo) or history.get("residual") != res:
             raise ValueError(
                 f"{out} holds a run of another algorithm or residual; pick a new --out"
+            )
+        if "env" in history and (
+            history["env"] != env_id
+            or history.get("env_kwargs") != json.loads(json.dumps(env_kwargs))
+        ):
+            # the best checkpoint is the one of the highest return, and returns measured with
+            # other env arguments (another reward, say) are not comparable with this run's
+            raise ValueError(
+                f"{out} holds a run with another env or other env arguments "
+                f"({history['env']}, {history.get('env_kwargs')}); pick a new --out"
             )
         norm = normaliser_path(last)
         if norm.exists():

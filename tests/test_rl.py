@@ -191,6 +191,9 @@ def test_bad_rl_input_gives_clear_errors(tmp_path, capsys):
     out = tmp_path / "ppo"
     train("ppo", ENV, out, steps=64, n_envs=1, progress=False, env_kwargs=FAST,
           algo_kwargs={"n_steps": 32, "batch_size": 32})  # fmt: skip
+    with pytest.raises(ValueError, match="other env arguments"):  # a resume must not mix rewards
+        train("ppo", ENV, out, steps=128, n_envs=1, progress=False,
+              env_kwargs={**FAST, "dv_scale_mps": 0.1})  # fmt: skip
     other = gym.make(ENV, estimate_bias=True)  # 22 observation entries
     for path in (out / "best.zip", out / "best.npz"):
         with pytest.raises(ValueError, match="trained for observations"):

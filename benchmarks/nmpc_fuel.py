@@ -51,8 +51,8 @@ def main() -> None:
     ap.add_argument("--json")
     args = ap.parse_args()
     rows = []
-    horizons = {k: v for k, v in (("np_", args.np), ("nc", args.nc)) if v is not None}
-    horizons["solver"] = args.solver
+    nmpc_kw = {k: v for k, v in (("np_", args.np), ("nc", args.nc)) if v is not None}
+    nmpc_kw["solver"] = args.solver
     t0 = time.perf_counter()
     print(f"{'env':15} {'disturbance':13} {'basis':7} {'past Nc':7} {'strategy':21} {'dV m/s':>8} "
           f"{'/ref':>6} {'dmean km':>8} {'dmax km':>8} {'ok':>4} {'solve ms':>8}")  # fmt: skip
@@ -60,7 +60,7 @@ def main() -> None:
              for b in args.bases.split(",") for p in args.past_nc.split(",")]  # fmt: skip
     for env_id, dist, basis, past in cases:
         res = {
-            st: run(env_id, dist, st, past, args.seeds, args.revs, basis, **horizons)
+            st: run(env_id, dist, st, past, args.seeds, args.revs, basis, **nmpc_kw)
             for st in args.strategies.split(",")
         }
         ref = res.get("reference_trajectory")

@@ -53,8 +53,8 @@ function linearises at the current estimate, so it runs after the measurement). 
 when the cost falls by at least half of what the Gauss-Newton model predicts for it (``f0 -
 f(w + d) >= -slope / 4``, a trust-region style agreement test); when it does not (the iteration
 is not contracting: the problem moved too far from the last plan's), on a cold start (no plan
-yet) and when the sub-manifold changed, the full Gauss-Newton solve runs instead, from the same
-guess (``last_info``: ``"rti": False``).
+yet) and when the sub-manifold changed, the iteration goes on as the first of the full
+Gauss-Newton solve (``last_info``: ``"rti": False``).
 
 Scaling: impulses in units of ``dv_max_mps`` (bounds +-1), chi in the piece coordinate (bounds
 +-1), nu in radians; the residual is in km (the cost is J / (1 km)^2 -- the same minimiser).
@@ -701,8 +701,9 @@ class FamilyNMPC:
         return g
 
     def _solve(self, w0: np.ndarray, rti: bool = False):
-        """The solve from ``w0``: (w, status, iterations, cost). With ``rti`` one real-time
-        iteration is tried first (status ``"rti"``), the full Gauss-Newton solve when it fails."""
+        """The solve from ``w0``: (w, status, iterations, cost). With ``rti`` the first iteration's
+        step is kept if it passes the agreement test (status ``"rti"``); otherwise that iteration
+        goes on as the first of the full Gauss-Newton solve."""
         if self.solver == "ipopt":
             return self._solve_ipopt(w0)
         gn, cost = self._gn, self._cost
@@ -711,14 +712,6 @@ class FamilyNMPC:
         gn.inputs[3][:] = self._ub
         cost.inputs[1][:] = self._p
         w = np.clip(w0, self._lb, self._ub)
-        if rti:
-            gn.inputs[0][:] = w
-            gn.inputs[4][0] = 0.0
-            gn()
-            d = gn.outputs[0]
-            f0, slope, f_new = gn.outputs[1][0], gn.outputs[2][0], gn.outputs[3][0]
-            if np.all(np.isfinite(d)) and math.isfinite(f_new) and f0 - f_new >= -0.25 * slope:
-                return w + d, "rti", 1, f_new
         f = math.nan
         damping = 0.0
         deadline = (
@@ -734,6 +727,8 @@ class FamilyNMPC:
             f0, slope, f_new = gn.outputs[1][0], gn.outputs[2][0], gn.outputs[3][0]
             if not (np.all(np.isfinite(d)) and math.isfinite(f0) and math.isfinite(f_new)):
                 return w, "non_finite", it, f0
+            if rti and it == 1 and f0 - f_new >= -0.25 * slope:  # the real-time iteration's step
+                return w + d, "rti", 1, f_new
             f = f0
             # converged: the step is negligible, or so is the decrease it could still bring
             if float(np.max(np.abs(d))) <= self.tol or -slope <= _STALL:

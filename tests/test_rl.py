@@ -228,6 +228,5 @@ def test_the_shipped_policies_load_and_fly(env_id, tmp_path):
                  "--policy", "pretrained", "--policy", "pretrained:residual", "--json",
                  str(out)]) == 0  # fmt: skip
     rows = json.loads(out.read_text())
-    rows = rows["rows"] if isinstance(rows, dict) else rows
     assert [row["policy"] for row in rows] == ["pretrained", "pretrained:residual"]
     assert len({frozenset(row) for row in rows}) == 1

@@ -71,3 +71,33 @@ def test_layers_import_downwards(path):
             m for m in modules if m.startswith("lunar_gym") and not m.startswith("lunar_gym.core")
         ]
         assert not above, f"{rel} imports {above}"
+
+
+OBSERVATION_NAMES = {"o", "obs", "obs2", "observation", "observations"}
+
+
+def _literal_index(node) -> bool:
+    """Whether a subscript's index is an integer literal or a slice with integer literal bounds."""
+    idx = node.slice
+    parts = list(idx.elts) if isinstance(idx, ast.Tuple) else [idx]
+    for p in parts:
+        bounds = [p.lower, p.upper, p.step] if isinstance(p, ast.Slice) else [p]
+        if any(isinstance(b, ast.Constant) and type(b.value) is int for b in bounds):
+            return True
+    return False
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "controllers").rglob("*.py")),
+                         ids=lambda p: str(p.relative_to(ROOT)))  # fmt: skip
+def test_controllers_read_observations_through_the_layout(path):
+    """No controller indexes an observation with a literal (``obs[12]``, ``o[:6]``): entries are
+    read through the env's ``ObservationLayout``, so adding an entry changes one object."""
+    bad = [
+        f"line {node.lineno}: {ast.unparse(node)}"
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.Subscript)
+        and isinstance(node.value, ast.Name)
+        and node.value.id in OBSERVATION_NAMES
+        and _literal_index(node)
+    ]
+    assert not bad, "\n".join(bad)

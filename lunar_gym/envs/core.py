@@ -20,6 +20,7 @@ One step (one control interval Ts = T0 / impulses_per_rev, T0 the period of the 
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, fields
 
 import numba.typed
@@ -70,6 +71,8 @@ BIAS_SCALE = 1e-3
 #: An episode ends with ``left_family_range`` when its nearest family point sits at an end of the
 #: family's chi range and it is farther than this fraction of the tube radius from it.
 EDGE_FRACTION = 0.05
+#: The first float column of each field of :data:`RESET_DRAWS`.
+_DRAW_COLUMNS = {k: RESET_DRAWS.fields[k][1] // 8 for k in RESET_DRAWS.names}
 _TERMINATION_LABELS = np.array([t.label for t in Termination], dtype=object)
 #: The filter's fixed RK4 substeps per control interval by family kind (``filter_substeps=None``),
 #: measured against the truth (README, "Known limits"). Its model error per interval, worst over 12
@@ -548,6 +551,7 @@ class Simulator:
         self._gens = self._gens_src = None  # the typed list of the generators (_generators)
         self._views()
         self._all_rows = np.arange(n)
+        self._actions = np.zeros((n, 3))  # the actions of a step, as the kernel reads them
         self._info_layout, self._info_cols, self._info_factor = self._info_spec()
 
     def _views(self):
@@ -556,10 +560,13 @@ class Simulator:
         self._flat = self.state.view(np.float64).reshape(n, -1)
         self._normals = self._inputs[:, :width].reshape(n, width // 3, 3)
         self._noise = self._inputs[:, width:]
+        # the step kernel compiled for this simulator's argument types (_advance), the reward
+        self._serial = None
+        self._reward = self.state["reward"]
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for view in ("_flat", "_normals", "_noise"):
+        for view in ("_flat", "_normals", "_noise", "_serial", "_reward"):
             del state[view]
         state["_gens"] = state["_gens_src"] = None  # made again from the caller's generators
         return state
@@ -577,9 +584,9 @@ class Simulator:
     def _start_options(self, options, n: int) -> dict:
         """``reset(options=...)`` as arrays over ``n`` rows: chi (LU, NaN: drawn), nu (NaN:
         drawn), the insertion error's scale."""
+        if not options:  # (scalars: the draws' fields take them for every row)
+            return {"chi": np.nan, "nu": np.nan, "insertion_scale": 1.0}
         out = {"chi": np.full(n, np.nan), "nu": np.full(n, np.nan), "insertion_scale": np.ones(n)}
-        if not options:
-            return out
         if not isinstance(options, dict):
             raise ParameterError("options", options, "a dict with keys among " +
                                  ", ".join(self.RESET_OPTIONS))  # fmt: skip
@@ -628,7 +635,7 @@ class Simulator:
         for key, values in start.items():
             draws[key] = values
         flat = draws.view(np.float64).reshape(rows.size, -1)
-        col = {k: RESET_DRAWS.fields[k][1] // 8 for k in RESET_DRAWS.names}
+        col = _DRAW_COLUMNS
         disp, est_end = col["dispersion"], col["estimate_error"]
         # with the EKF the estimate error and the first noise; with the OD model its first error
         last = col["chi"] if cfg.navigation else (col["noise"] if cfg.od_errors else est_end)
@@ -655,9 +662,10 @@ class Simulator:
         if (
             cfg.od_intervals
         ):  # the orbit-determination arc: coasted intervals before the first decision
-            coast = np.zeros((self.n, 3))
+            self._actions[rows] = 0.0
+            every = rows.size == self.n  # (rows are distinct: all of them, in some order)
             for _ in range(cfg.od_intervals):
-                self._advance(rows, coast, rngs)
+                self._advance(self._all_rows if every else rows, self._actions, rngs)
             self.counters["steps"][rows] = 0
             self.counters["reason"][rows] = Termination.NONE
             kernels.observe(*self._kernel_state(), self.params, self._obs_map)
@@ -668,22 +676,31 @@ class Simulator:
     def _advance(self, rows: np.ndarray, actions: np.ndarray, rngs) -> None:
         """One interval of ``rows`` (an index array) with ``actions`` (N, 3) in one kernel call,
         each row drawing its disturbance normals, its measurement noise and (with the OD error
-        model, with execution errors) their normals from ``rngs[i]`` inside the kernel."""
-        kernels.step_rows(
+        model, with execution errors) their normals from ``rngs[i]`` inside the kernel.
+
+        A step of every row of a small simulator (the single env's) with the actions in
+        ``self._actions`` calls the serial kernel compiled for this simulator's argument types,
+        which are fixed when it is made, without numba's per-call type dispatch of its 16
+        arguments: the same compiled code, 3.6 us per call against 7.0 through the dispatcher.
+        """
+        args = (
             rows, actions, *self._kernel_state(), self._generators(rngs), self._normals,
             self._noise, self.disturbances, self.ekf.params, self.params, self.model.kernel_data,
             self._world, self._obs_map,
         )  # fmt: skip
+        if rows is not self._all_rows or actions is not self._actions or self.n > kernels.BLOCK:
+            kernels.step_rows(*args)
+            return
+        if self._serial is None:
+            self._serial = kernels.specialised(kernels.step_serial, args)
+        self._serial(*args)
 
     def _generators(self, rngs) -> numba.typed.List:
         """``rngs`` as the numba typed list the step kernel draws from (the same generator
         objects: their states advance), made again only when a generator was replaced."""
         held, src = self._gens, self._gens_src
-        if (
-            held is None
-            or len(src) != len(rngs)  # (the Python list's length: the typed list's costs a call)
-            or any(a is not b for a, b in zip(src, rngs, strict=True))
-        ):
+        # (the Python list's length: the typed list's costs a call)
+        if held is None or len(src) != len(rngs) or not all(map(operator.is_, src, rngs)):
             self._gens_src = list(rngs)
             held = self._gens = numba.typed.List(self._gens_src)
         return held
@@ -695,10 +712,20 @@ class Simulator:
         Inactive rows are left untouched and draw nothing from their generators. Returns (reward,
         terminated, truncated) arrays over all rows (meaningful for the active ones).
         """
-        a = np.ascontiguousarray(actions, dtype=np.float64).reshape(self.n, 3)
+        self._actions[...] = actions
         rows = self._all_rows if active is None else np.flatnonzero(active)
-        self._advance(rows, a, rngs)
-        return self.state["reward"].copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
+        self._advance(rows, self._actions, rngs)
+        return self._reward.copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
+
+    def step_row(self, action: np.ndarray, rng) -> tuple[float, bool, bool]:
+        """:meth:`step` of a one-row simulator (the single env's) with the finite ``action`` (3),
+        drawing from ``rng``: (reward, terminated, truncated) as Python scalars."""
+        if self.n != 1:
+            raise ValueError(f"step_row steps a one-row simulator; this one has {self.n} rows")
+        self._actions[0] = action
+        self._advance(self._all_rows, self._actions, (rng,))
+        done = self._done
+        return float(self._reward[0]), bool(done[0, 0]), bool(done[0, 1])
 
     # ------------------------------------------------------------ observations
     @property
@@ -755,7 +782,7 @@ class Simulator:
             key: b[c] if shape is None else b[c].reshape(shape)
             for key, c, shape in self._info_layout
         }
-        info["termination"] = Termination(int(self.counters["reason"][i])).label
+        info["termination"] = _TERMINATION_LABELS[self.counters["reason"][i]]
         return info
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -310,19 +311,19 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (3,) or not np.isfinite(a).all():
+        if a.shape != (3,) or not all(map(math.isfinite, a.tolist())):
             raise ValueError(f"action must be 3 finite numbers, got {action!r}")
         sim = self._sim
-        reward, terminated, truncated = sim.step(a[None], [self.np_random])
+        reward, terminated, truncated = sim.step_row(a, self.np_random)
         obs = sim.observations()[0]
         info = sim.info_row(0)
-        if terminated[0] or truncated[0]:
-            info["is_success"] = bool(truncated[0])
+        if terminated or truncated:
+            info["is_success"] = truncated
         if self._renderer is not None:
             self._renderer.add(sim.state["truth"][0], sim.state["est"][0, :6])
             if self.render_mode == "human":
                 self._renderer.show()
-        return obs, float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+        return obs, reward, terminated, truncated, info
 
     def render(self):
         if self._renderer is None:

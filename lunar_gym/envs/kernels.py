@@ -40,7 +40,7 @@ from lunar_gym.core.cr3bp import SUN_SIZE
 from lunar_gym.envs.reward import reward
 from lunar_gym.envs.spec import Termination
 
-__all__ = ["step_rows", "reset_rows", "observe", "gather", "BLOCK"]
+__all__ = ["step_rows", "step_serial", "specialised", "reset_rows", "observe", "gather", "BLOCK"]
 
 #: Rows per part of a batch split between threads at least; smaller batches run serially.
 BLOCK = 4
@@ -292,11 +292,22 @@ def _in_parallel(kernel, m: int, per_part: int, args) -> None:
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _step_serial(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance,
-                 ekf_params, params, model, world, obs_map):  # fmt: skip
+def step_serial(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance,
+                ekf_params, params, model, world, obs_map):  # fmt: skip
+    """:func:`step_rows` of a small batch, in this thread: one kernel call."""
     _step_block(0, rows.shape[0], rows, actions, S, C, gens, normals, noise, disturbance,
                 ekf_params, params, model, world)  # fmt: skip
     observe(S, C, Sf, obs, done, params, obs_map)
+
+
+def specialised(kernel, args):
+    """The compiled specialisation of the numba ``kernel`` for the types of ``args`` (compiled, or
+    loaded from numba's cache, if need be), to be called without numba's per-call type dispatch.
+
+    Only for arguments of exactly these types (dtype, dimensions, layout): it converts nothing,
+    so its callers hold the arrays they pass, and their types, fixed.
+    """
+    return kernel.compile(tuple(numba.typeof(a) for a in args))
 
 
 def step_rows(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance, ekf_params,
@@ -304,8 +315,8 @@ def step_rows(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturba
     """Advance ``rows`` in place, then score and observe every row (one call for small batches).
     ``gens`` is a numba typed List of every row's ``numpy.random.Generator``."""
     if rows.shape[0] <= BLOCK:
-        _step_serial(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance,
-                     ekf_params, params, model, world, obs_map)  # fmt: skip
+        step_serial(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance,
+                    ekf_params, params, model, world, obs_map)  # fmt: skip
         return
     args = (
         rows,

@@ -15,9 +15,13 @@ or IPOPT stops at the initial guess (measured_floors.md). The first baseline sol
 sub-manifold, which builds the solver, is left out of its timings. Prints medians, the speed ratio
 (target >= 100x) and the largest difference between the two solvers' first impulses.
 ``--no-baseline`` times the fast solver alone (as ``--compare REF`` does, against another tree).
-``--solvers`` also times the real-time iteration (``solver="rti"``) on the same closed loop, with its
-ratio to the full Gauss-Newton solve's median in the same run and the share of samples that kept
-the single iteration (target, issue 13: RTI median <= 0.1 ms at configuration A).
+``--solvers`` also times the real-time iteration (``solver="rti"``, and ``"rti_split"``, its
+preparation and feedback phases) on the same closed loop, with its ratio to the full Gauss-Newton
+solve's median in the same run and the share of samples that kept the single iteration (target,
+issue 13: RTI median <= 0.1 ms at configuration A). The loop calls ``policy.prepare()`` after each
+action, timed apart: for ``"rti_split"`` the call-site time of ``predict`` is the feedback phase
+(from the observation to the action) and the preparation is printed beside it, with both
+phases' sum per sample.
 """
 
 from __future__ import annotations
@@ -40,33 +44,35 @@ CONFIGS = {"A": (10, 6, 2), "D": (50, 10, 4)}
 
 def closed_loop(env, policy, revs, seed):
     """Run the fast NMPC; record each problem it solved and its solution. Returns the solve times
-    (ms), the problems and the share of samples that kept one real-time iteration."""
+    (ms), the preparation times (ms, zero but for the split RTI), the problems and the share of
+    samples that kept one real-time iteration."""
     problems = []
     real = policy._solve
 
     def recording(w0, *args):
         out = real(w0, *args)
         problems.append((w0.copy(), policy._p.copy(), policy._lb.copy(), policy._ub.copy(),
-                         out[0].copy()))  # fmt: skip
+                         policy._p_piece, out[0].copy()))  # fmt: skip
         return out
 
     policy._solve = recording
     obs, _ = env.reset(seed=seed)
     policy.reset()
-    times, pieces, single = [], [], []
+    times, prepare, single = [], [], []
     steps = int(round(revs * env.unwrapped.config.impulses_per_rev))
     for _ in range(steps):
         t0 = time.perf_counter()
         action, _ = policy.predict(obs)
-        times.append((time.perf_counter() - t0) * 1e3)
-        pieces.append(policy.last_info[0]["submanifold"])
+        t1 = time.perf_counter()
+        policy.prepare()  # the split RTI's preparation phase, between samples (else nothing)
+        times.append((t1 - t0) * 1e3)
+        prepare.append((time.perf_counter() - t1) * 1e3)
         single.append(policy.last_info[0].get("rti", False))
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             break
     policy._solve = real
-    problems = [p[:4] + (j, p[4]) for p, j in zip(problems, pieces, strict=True)]
-    return times, problems, sum(single) / max(len(single), 1)
+    return times, prepare, problems, sum(single) / max(len(single), 1)
 
 
 class OptiBaseline:
@@ -148,7 +154,7 @@ def main(argv=None) -> None:
         n_t, n_p, n_c = CONFIGS[name]
         policy = FamilyNMPC(env, np_=n_p, nc=n_c, substeps=n_t, solver=first)
         closed_loop(env, policy, 0.25, args.seed)  # warm-up (compile, numba caches)
-        times, problems, _ = closed_loop(env, policy, args.revs, args.seed)
+        times, _, problems, _ = closed_loop(env, policy, args.revs, args.seed)
         fast_med = statistics.median(times)
         fast_p95 = float(np.percentile(times, 95))
         record(f"config {name} solve median, ms", fast_med, "ms", higher_is_better=False)
@@ -159,12 +165,23 @@ def main(argv=None) -> None:
         for other in others:
             pol = FamilyNMPC(env, np_=n_p, nc=n_c, substeps=n_t, solver=other)
             closed_loop(env, pol, 0.25, args.seed)
-            t_other, _, share = closed_loop(env, pol, args.revs, args.seed)
+            t_other, t_prep, _, share = closed_loop(env, pol, args.revs, args.seed)
             med = statistics.median(t_other)
             record(f"config {name} {other} solve median, ms", med, "ms", higher_is_better=False)
-            print(f"  {other}: median {med:.3f} ms, p95 {float(np.percentile(t_other, 95)):.3f} "
-                  f"ms, {med / fast_med:.2f}x {first}'s median in this run; "
-                  f"{100 * share:.0f}% of the samples kept one iteration")  # fmt: skip
+            what = " (the feedback phase)" if other == "rti_split" else ""
+            print(f"  {other}{what}: median {med:.3f} ms, p95 "
+                  f"{float(np.percentile(t_other, 95)):.3f} ms, {med / fast_med:.2f}x {first}'s "
+                  f"median in this run; {100 * share:.0f}% of the samples kept one iteration")  # fmt: skip
+            if other == "rti_split":
+                prep = statistics.median(t_prep)
+                total = statistics.median(np.add(t_other, t_prep))
+                record(f"config {name} rti_split preparation median, ms", prep, "ms",
+                       higher_is_better=False)  # fmt: skip
+                record(f"config {name} rti_split per sample median, ms", total, "ms",
+                       higher_is_better=False)  # fmt: skip
+                print(f"    its preparation phase (between samples): median {prep:.3f} ms; both "
+                      f"phases per sample: median {total:.3f} ms, {total / fast_med:.2f}x "
+                      f"{first}'s")  # fmt: skip
         if args.no_baseline:
             continue
         base = OptiBaseline(policy)

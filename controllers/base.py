@@ -26,7 +26,7 @@ def observation_rows(observation, size: int) -> tuple[np.ndarray, bool]:
     one; a ValueError for another shape or a non-finite entry."""
     obs = np.asarray(observation, dtype=np.float64)
     rows = obs[None] if obs.ndim == 1 else obs
-    if rows.ndim != 2 or rows.shape[1] != size or not np.all(np.isfinite(rows)):
+    if rows.ndim != 2 or rows.shape[1] != size or not np.isfinite(rows).all():
         raise ValueError(
             f"observation must be one finite observation ({size},) or a batch (n, {size}), got "
             f"shape {obs.shape}"

@@ -59,6 +59,24 @@ worst case at the same fuel: on the fuel benchmark its dV is the full solve's to
 env, and from a poor start (500 runs, 30 km / 0.1 m/s) its solve time's p99 and maximum are
 about a fifth of the full solve's (README, "Monte Carlo").
 
+``"rti_split"``: the real-time iteration with the RTI literature's split into a preparation and a
+feedback phase. After each action (in :meth:`FamilyNMPC.prepare`, between samples, or at the start
+of the next :meth:`~FamilyNMPC.predict` when that was not called) the preparation predicts the
+state at the next sample (the impulse applied, the prediction's RK4), shifts the plan onto it and
+builds the Gauss-Newton model there: the QP's Hessian and gradient and their sensitivity to the
+initial state (the same STM chain carried for x0, ``G = J^T J_x``, with ``J_x^T r`` and ``J_x^T
+J_x`` for the model's cost). When the observation arrives the feedback phase moves that model to
+the measured state (exact for the linearisation: r + J_x delta), solves its QP and evaluates the
+true cost at the step's end: one generated function. The step is kept on the same agreement test
+as ``"rti"``, against the moved model's cost; otherwise (and on cold starts, sub-manifold or Ts
+changes, a prediction that reaches a primary) the sample is solved in full from a fresh guess.
+The feedback phase is what stands between the observation and the action: on L2Halo-v0 at N_T
+10, Np 6, Nc 2 about 0.1 ms against the one-phase iteration's 0.3 ms, for about 0.35 ms of both
+phases per sample (``benchmarks/nmpc_speed.py``); its dV is the full solve's to 0.01% on the fuel
+benchmark (``python docs/figures/tables.py rti_split``). Not the default: with the phases run
+back to back (a :func:`lunar_gym.rollout.rollout`, which does not call ``prepare``) it costs
+about a fifth more per sample than ``"rti"``.
+
 Scaling: impulses in units of ``dv_max_mps`` (bounds +-1), chi in the piece coordinate (bounds
 +-1), nu in radians; the residual is in km (the cost is J / (1 km)^2 -- the same minimiser).
 
@@ -101,7 +119,7 @@ __all__ = [
 #: The strategies (see the module docstring); ``fixed_chi`` is the paper's.
 STRATEGIES = ("fixed_chi", "variable_chi", "fixed_orbit", "reference_trajectory")
 #: The solvers (see the module docstring, "Solvers").
-SOLVERS = ("gauss_newton", "ipopt", "rti")
+SOLVERS = ("gauss_newton", "ipopt", "rti", "rti_split")
 PAST_NC = ("hold", "coast")
 
 #: (Np, Nc) per family kind, from a sweep of the fuel benchmark (``benchmarks/nmpc_fuel.py --np N
@@ -169,6 +187,24 @@ class _Row:
     piece: int = -1
     chi_ref: float = math.nan
     nu_table: tuple | None = None  # the reference orbit's phase law (see _phase_table)
+    pending: tuple | None = None  # solver "rti_split": what the next sample's preparation needs
+    prepared: _Prepared | None = None  # and the preparation
+
+
+@dataclass
+class _Prepared:
+    """The preparation phase's result for a row's next sample (solver ``"rti_split"``): the piece,
+    Ts, and the feedback function's inputs but the parameters: the shifted plan (clipped to the
+    bounds), the bounds, the Gauss-Newton model at the predicted state (``nmpc_rti_prepare``'s
+    outputs) and that state."""
+
+    piece: int
+    ts: float
+    inputs: tuple
+
+    @property
+    def w(self) -> np.ndarray:
+        return self.inputs[0]
 
 
 class FamilyNMPC:
@@ -209,8 +245,9 @@ class FamilyNMPC:
         Impulse bound per axis, m/s (default and maximum: the env's ``dv_max_mps``).
     past_nc : {"hold", "coast"}
         The impulse past the control horizon (see the module docstring).
-    solver : {"gauss_newton", "ipopt", "rti"}
-        The solver (see the module docstring, "Solvers").
+    solver : {"gauss_newton", "ipopt", "rti", "rti_split"}
+        The solver (see the module docstring, "Solvers"); with ``"rti_split"`` call
+        :meth:`prepare` between samples for the feedback phase alone in :meth:`predict`.
     max_iter : int
         Iterations per solve (30); more means not converged (the fallback applies).
     max_solve_ms : float, optional
@@ -359,6 +396,7 @@ class FamilyNMPC:
         self._u_lp = np.array([[hxx, hxy, hxz], [hxy, hyy, hyz], [hxz, hyz, hzz]])
         self._action_scale = dv / env_dv
         self._dv_unit = self.system.from_mps(dv)
+        self._mps_per_vu = self.system.velocity_unit_kms * 1e3
         self._chi_lo, self._chi_hi = self.model.chi_range
         self._n_chi = self.np_ + 1 if strategy == "variable_chi" else 1
         self._n_u = 3 * self.nc
@@ -446,8 +484,8 @@ class FamilyNMPC:
         cost = ca.Function("nmpc_cost", [w, p], [ca.sumsqr(r)], ["w", "p"], ["f"])
 
         # residual Jacobian from the STM chain and the model's derivatives
-        x, g_u = x0, ca.MX.zeros(6, n_u)
-        blocks, rows_r = [], []
+        x, g_u, g_x = x0, ca.MX.zeros(6, n_u), ca.MX.eye(6)
+        blocks, rows_r, blocks_x = [], [], []
         for i in range(n_p + 1):
             dv, col = impulse(i)
             x, phi = step_stm(x, dv, ts, acc)
@@ -455,6 +493,9 @@ class FamilyNMPC:
             if col is not None:
                 e_u[3:, 3 * col : 3 * col + 3] = ca.MX.eye(3) * unit
             g_u = ca.mtimes(phi, g_u + e_u)
+            g_x = ca.mtimes(
+                phi, g_x
+            )  # d x_i / d x0 (the split RTI's; the other functions ignore it)
             j_chi = min(i, n_chi - 1)
             b, b_s, b_nu = basis(s[j_chi], nus[i])
             l = lqt if i == n_p else lq
@@ -466,6 +507,7 @@ class FamilyNMPC:
             rows_i, jac_i = stage(v, ca.mtimes(l, ca.horzcat(g_u, d_s, d_nu)), i == n_p)
             rows_r += rows_i
             blocks += jac_i
+            blocks_x += stage(v, ca.mtimes(l, g_x), i == n_p)[1]
         for i in range(nc):
             rows_r.append(ca.mtimes(lr, u[:, i] * unit))
             blk = ca.MX.zeros(3, n)
@@ -478,6 +520,10 @@ class FamilyNMPC:
             blocks.append(blk)
         r_j = ca.vertcat(*rows_r)
         jac = ca.vertcat(*blocks)
+        # the impulse and anchor rows do not depend on x0
+        jac_x = ca.vertcat(
+            *blocks_x, ca.MX.zeros(r_j.size1() - sum(b.size1() for b in blocks_x), 6)
+        )
         self._jacobian_check = ca.Function("nmpc_jacobian", [w, p], [jac, r_j])
         h = ca.mtimes(jac.T, jac)
         # Levenberg-Marquardt damping (Marquardt's scaling), raised by the driver when a step fails
@@ -505,9 +551,38 @@ class FamilyNMPC:
             f"{'_anchor' if self.chi_weight > 0 else ''}"
         )
         self._c = None
-        if self.solver in ("gauss_newton", "rti"):
+        if self.solver in ("gauss_newton", "rti", "rti_split"):
             self._c = compile_functions([gn, cost], tag)
             self._gn, self._cost = self._c["nmpc_gn_step"], self._c["nmpc_cost"]
+        if self.solver == "rti_split":
+            # the preparation phase: the Gauss-Newton model at the plan and the predicted state xp,
+            # with its sensitivity to the initial state (G = J^T J_x, a = J_x^T r, B = J_x^T J_x)
+            prepare = ca.Function(
+                "nmpc_rti_prepare", [w, p, damp],
+                [h, g, ca.mtimes(jac.T, jac_x), ca.mtimes(jac_x.T, r_j), ca.mtimes(jac_x.T, jac_x),
+                 f0],
+                ["w", "p", "damping"], ["h", "g", "G", "a", "B", "f0"],
+            )  # fmt: skip
+            # the feedback phase: the model moved to the measured initial state x0 = xp + delta
+            # (exact for the model: r + J_x delta), its QP, the model's cost there (m0) and the
+            # true cost at the step's end (for the agreement test)
+            h_in, g_in = ca.MX.sym("h", n, n), ca.MX.sym("g", n)
+            big_g, a_in, b_in = ca.MX.sym("G", n, 6), ca.MX.sym("a", 6), ca.MX.sym("B", 6, 6)
+            f_in, xp = ca.MX.sym("f0"), ca.MX.sym("xp", 6)
+            delta = x0 - xp
+            g_fb = g_in + ca.mtimes(big_g, delta)
+            qs_fb = 1.0 / (ca.norm_inf(g_fb) + 1e-300)
+            d_fb = qp(h=h_in * qs_fb, g=g_fb * qs_fb, lbx=lb - w, ubx=ub - w)["x"]
+            m0 = f_in + 2 * ca.dot(a_in, delta) + ca.dot(delta, ca.mtimes(b_in, delta))
+            feedback = ca.Function(
+                "nmpc_rti_feedback", [w, p, lb, ub, h_in, g_in, big_g, a_in, b_in, f_in, xp],
+                [d_fb, m0, 2 * ca.dot(g_fb, d_fb), cost(w + d_fb, p)],
+                ["w", "p", "lb", "ub", "h", "g", "G", "a", "B", "f0", "xp"],
+                ["d", "m0", "slope", "f1"],
+            )  # fmt: skip
+            split = compile_functions([prepare, feedback], tag + "_split")
+            self._prepare_fn = split["nmpc_rti_prepare"]
+            self._feedback_fn = split["nmpc_rti_feedback"]
         else:
             nlp = {"x": w, "p": p, "f": ca.sumsqr(r)}
             opts = {
@@ -520,7 +595,8 @@ class FamilyNMPC:
             self._ipopt = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
         self._p = np.zeros(self._n_par)
         self._p_piece = -1  # the piece whose coefficients self._p holds
-        self._solver_piece = -1  # the piece whose coefficients the compiled solver's inputs hold
+        self._loaded: dict = {}  # the piece whose coefficients each compiled function's inputs hold
+        self._staged = None  # the preparation whose inputs the feedback function holds
         self._piece_params = [None] * len(self.model.pieces)
         self._bounds = self.model.kernel_data.bounds
         # the solver's bounds, refilled at every step
@@ -550,19 +626,36 @@ class FamilyNMPC:
         infos = []
         for i in range(n):
             t0 = time.perf_counter()
-            dv, info = self._act(self._rows[i], obs2[i])
+            row = self._rows[i]
+            if (
+                row.pending is not None
+            ):  # the split RTI's preparation, when prepare() was not called
+                self._prepare(row)
+            dv, info = self._act(row, obs2[i])
             info["solve_ms"] = (time.perf_counter() - t0) * 1e3
             actions[i] = dv / self._dv_unit * self._action_scale
             infos.append(info)
         self.last_info = infos
         return (actions[0] if single else actions), state
 
+    def prepare(self) -> None:
+        """The preparation phase of the next sample of every row (solver ``"rti_split"``; nothing
+        otherwise): call it between samples, after the action is out and before the next
+        observation, so that :meth:`predict` runs the feedback phase alone. ``predict`` prepares
+        a row itself when this was not called. :attr:`last_info` gets ``prepare_ms``."""
+        for i, row in enumerate(self._rows):
+            if row.pending is not None:
+                t0 = time.perf_counter()
+                self._prepare(row)
+                if i < len(self.last_info):
+                    self.last_info[i]["prepare_ms"] = (time.perf_counter() - t0) * 1e3
+
     # ------------------------------------------------------------------ one step
     def _chi_nu(self, d):
         """The estimate's nearest family point (chi, nu) as the observation gives it (``d``, the
         decoded entries)."""
         chi = float(d["chi"][0])
-        cos_nu, sin_nu = d["nu"]
+        cos_nu, sin_nu = d["nu"].tolist()
         return min(max(chi, self._chi_lo), self._chi_hi), math.atan2(sin_nu, cos_nu)
 
     def _set_piece(self, j: int) -> tuple[float, float]:
@@ -583,8 +676,8 @@ class FamilyNMPC:
         ts = float(d["control_interval"][0])
         chi_obs, nu_obs = self._chi_nu(d)
         gated = self.velocity_gate_mps is not None and (
-            self.system.to_mps(float(d["velocity_sigma"][0])) > self.velocity_gate_mps
-        )
+            float(d["velocity_sigma"][0]) * self._mps_per_vu > self.velocity_gate_mps
+        )  # (the arithmetic of system.to_mps)
         if gated:  # the family's velocity at the nearest point to the estimated position
             proj = self.model.project(x, chi_obs, nu_obs)
             chi_obs, nu_obs = float(proj.chi), float(proj.nu)
@@ -597,14 +690,62 @@ class FamilyNMPC:
         chi_target = row.chi_ref if pinned else chi_obs
         j = piece_of(self._bounds, chi_target)  # (submanifold_of's kernel, one scalar)
         centre, half = self._set_piece(j)
+        bias = d["bias"] if self.use_bias_estimate else None
+        self._set_parameters(row, x, ts, bias, centre, half)
+        prepared, row.prepared = row.prepared, None
+        sol = None
+        if prepared is not None and prepared.piece == j and prepared.ts == ts:
+            sol, status, iters, cost = self._feedback(prepared)
+        if sol is None:
+            guess = self._problem(row, x, ts, chi_obs, nu_obs, j, centre, half)
+            rti = self.solver == "rti" and row.w is not None and row.piece == j
+            sol, status, iters, cost = self._solve(guess, rti)
+        info = {"status": status, "iterations": iters, "cost": cost, "submanifold": j,
+                "velocity_gated": gated}  # fmt: skip
+        if self.solver in ("rti", "rti_split"):
+            info["rti"] = status == "rti"
+        if status in ("converged", "rti"):
+            w = sol
+        elif row.w is not None:  # the shifted previous plan
+            w = self._shift(row.w)
+            info["fallback"] = "shifted_plan"
+        else:
+            w = None
+            info["fallback"] = "no_impulse"
+        n_u, n_chi = self._n_u, self._n_chi
+        if w is None:
+            dv = np.zeros(3)
+            row.w = None
+        else:
+            dv = w[:3] * self._dv_unit
+            row.w = w
+            s = w[n_u : n_u + n_chi]
+            info["chi"] = float(centre + half * s[0])
+            info["nu"] = w[n_u + n_chi :].copy()
+        row.piece = j
+        row.k += 1
+        if self.solver == "rti_split" and w is not None:
+            row.pending = (x, ts, dv, bias, float(centre + half * s[min(1, n_chi - 1)]))
+        return dv, info
+
+    def _set_parameters(self, row: _Row, x, ts: float, bias, centre: float, half: float) -> None:
+        """The parameter vector's entries before the coefficients: the initial state x, Ts, the
+        impulse unit, the bias estimate (or zero) and the target's offset, the tube, the chi
+        anchor in piece j's coordinate (centre, half)."""
         p = self._p
         p[:6], p[6], p[7] = x, ts, self._dv_unit
-        p[8:11] = d["bias"] if self.use_bias_estimate else 0.0
-        p[11:14] = self._offset(p[8:11])
+        p[8:11] = bias if bias is not None else 0.0
+        p[11:14] = 0.0 if self.bias_offset_km is None else self._offset(p[8:11])
         if self.tube_radius_km is not None:
             p[14], p[15] = self.tube_radius_km, max(0.1 * self.tube_radius_km, 0.5)
         if self.chi_weight > 0:
             p[16], p[17] = (row.chi_ref - centre) / half, self.system.to_km(half)
+
+    def _problem(self, row: _Row, x, ts, chi_obs, nu_obs, j, centre, half) -> np.ndarray:
+        """The initial guess (:meth:`_guess`) from the state x, and the bounds into ``_lb``,
+        ``_ub``: impulses within +-1, chi within the piece (or pinned to the reference's), nu
+        within pi of the guess (or pinned to the reference's phase)."""
+        pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
         guess = self._guess(row, x, ts, chi_obs, nu_obs, j, centre, half)
         n_u, n_chi = self._n_u, self._n_chi
         lb, ub = self._lb, self._ub
@@ -624,37 +765,67 @@ class FamilyNMPC:
         else:
             lb[n_u + n_chi :] = nu_guess - math.pi
             ub[n_u + n_chi :] = nu_guess + math.pi
-        rti = self.solver == "rti" and row.w is not None and row.piece == j
-        sol, status, iters, cost = self._solve(guess, rti)
-        info = {"status": status, "iterations": iters, "cost": cost, "submanifold": j,
-                "velocity_gated": gated}  # fmt: skip
-        if self.solver == "rti":
-            info["rti"] = status == "rti"
-        if status in ("converged", "rti"):
-            w = sol
-        elif row.w is not None:  # the shifted previous plan
-            w = self._shift(row.w)
-            info["fallback"] = "shifted_plan"
-        else:
-            w = None
-            info["fallback"] = "no_impulse"
-        if w is None:
-            dv = np.zeros(3)
-            row.w = None
-        else:
-            dv = w[:3] * self._dv_unit
-            row.w = w
-            s = w[n_u : n_u + n_chi]
-            info["chi"] = float(centre + half * s[0])
-            info["nu"] = w[n_u + n_chi :].copy()
-        row.piece = j
-        row.k += 1
-        return dv, info
+        return guess
+
+    def _prepare(self, row: _Row) -> None:
+        """Solver ``"rti_split"``: the preparation phase of the row's next sample, run after this
+        sample's action is out. The state is predicted over Ts with the impulse applied (the
+        prediction's RK4 without the bias), the plan shifted onto it (:meth:`_problem`) and the
+        Gauss-Newton model built there (``nmpc_rti_prepare``). Nothing is prepared when the
+        prediction reaches a primary."""
+        x, ts, dv, bias, chi_next = row.pending
+        row.pending = None
+        xp = np.empty(6)
+        rk4.propagate_impulses(x, dv.reshape(1, 3), ts / self.substeps, self.substeps,
+                               self.system.mu, xp)  # fmt: skip
+        if not all(math.isfinite(v) for v in xp.tolist()):
+            return
+        pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
+        j = piece_of(self._bounds, row.chi_ref if pinned else chi_next)
+        centre, half = self._set_piece(j)
+        self._set_parameters(row, xp, ts, bias, centre, half)
+        try:
+            guess = self._problem(row, xp, ts, math.nan, math.nan, j, centre, half)
+        except FloatingPointError:  # the shifted plan's prediction reached a primary
+            return
+        fn = self._prepare_fn
+        self._load_parameters(fn)
+        w = np.clip(guess, self._lb, self._ub)
+        fn.inputs[0][:] = w
+        fn.inputs[2][0] = 0.0
+        fn()
+        model = tuple(out.copy() for out in fn.outputs)
+        if all(math.isfinite(float(np.sum(out))) for out in model):
+            row.prepared = _Prepared(j, ts, (w, self._lb.copy(), self._ub.copy(), *model, xp))
+            self._stage(row.prepared)
+
+    def _stage(self, prep: _Prepared) -> None:
+        """The prepared inputs into the feedback function's (all but the parameters, input 1), so
+        that with one row the feedback phase copies only the measured state."""
+        ins = self._feedback_fn.inputs
+        for k, value in zip((0, *range(2, 11)), prep.inputs, strict=True):
+            ins[k][:] = value
+        self._staged = prep
+
+    def _feedback(self, prep: _Prepared):
+        """Solver ``"rti_split"``: the feedback phase, one QP on the prepared model moved to the
+        measured state, kept when the cost falls by at least a quarter of what the model predicts
+        (the RTI agreement test); (w, "rti", 1, cost), or (None, ...) to solve in full."""
+        fn = self._feedback_fn
+        self._load_parameters(fn)
+        if self._staged is not prep:
+            self._stage(prep)
+        fn()
+        d = fn.outputs[0]
+        m0, slope, f1 = fn.outputs[1][0], fn.outputs[2][0], fn.outputs[3][0]
+        finite = all(map(math.isfinite, d.tolist())) and math.isfinite(f1)
+        if finite and math.isfinite(m0) and m0 - f1 >= -0.25 * slope:
+            return prep.w + d, "rti", 1, f1
+        return None, None, 0, math.nan
 
     def _offset(self, bias: np.ndarray) -> np.ndarray:
-        """The target's displacement (LU): towards the bias's equilibrium, at most bias_offset_km."""
-        if self.bias_offset_km is None:
-            return np.zeros(3)
+        """The target's displacement (LU): towards the bias's equilibrium, at most bias_offset_km
+        (not None)."""
         delta = -np.linalg.solve(self._u_lp, bias)
         limit = self.system.from_km(self.bias_offset_km)
         size = float(np.linalg.norm(delta))
@@ -717,13 +888,8 @@ class FamilyNMPC:
         if self.solver == "ipopt":
             return self._solve_ipopt(w0)
         gn, cost = self._gn, self._cost
-        if self._solver_piece != self._p_piece:  # the coefficients, when the piece changed
-            gn.inputs[1][:] = self._p
-            cost.inputs[1][:] = self._p
-            self._solver_piece = self._p_piece
-        else:
-            gn.inputs[1][:_P_COEF] = self._p[:_P_COEF]
-            cost.inputs[1][:_P_COEF] = self._p[:_P_COEF]
+        self._load_parameters(gn)
+        self._load_parameters(cost)
         gn.inputs[2][:] = self._lb
         gn.inputs[3][:] = self._ub
         w = np.clip(w0, self._lb, self._ub)
@@ -764,6 +930,15 @@ class FamilyNMPC:
             w, f = w + alpha * d, f_new
             damping = damping / 10.0 if damping > _DAMPING_MIN else 0.0
         return w, "max_iter", self.max_iter, f
+
+    def _load_parameters(self, fn) -> None:
+        """The parameter vector into a compiled function's input 1: all of it when the piece
+        changed since the function last got it, else the entries before the coefficients."""
+        if self._loaded.get(id(fn)) != self._p_piece:
+            fn.inputs[1][:] = self._p
+            self._loaded[id(fn)] = self._p_piece
+        else:
+            fn.inputs[1][:_P_COEF] = self._p[:_P_COEF]
 
     def _solve_ipopt(self, w0):
         sol = self._ipopt(x0=w0, p=self._p, lbx=self._lb, ubx=self._ub)

@@ -137,6 +137,10 @@ def test_vector_env_matches_single_envs_bit_for_bit(kwargs):
                 assert np.array_equal(infos[key][i], info[key]), key
         done = tv | trv
     assert resets > 0
+    # the single envs stepped through the kernel's specialisation for their types, the vector env
+    # through numba's dispatcher (and its threads): the same bits
+    assert all(e.unwrapped._sim._serial is not None for e in singles)
+    assert venv.unwrapped._sim._serial is None
 
 
 def _make_async():

@@ -379,3 +379,105 @@ def test_bad_env_and_observations_are_rejected(halo_env):
         policy.predict(np.zeros(18, np.float32))
     with pytest.raises(ValueError, match="observation"):
         policy.predict(np.full(19, np.nan, np.float32))
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"strategy": "fixed_chi"},
+        {"strategy": "variable_chi", "np_": 4, "nc": 2, "past_nc": "coast",
+         "tube_radius_km": 5.0},
+    ],
+)  # fmt: skip
+def test_split_rti_model_is_the_gauss_newton_step_with_the_state_sensitivity(halo_env, kw):
+    """The preparation's model, moved by nothing (x0 = xp), gives the Gauss-Newton step's QP,
+    costs and step; its sensitivity to the initial state (G = J^T J_x, a = J_x^T r, B = J_x^T J_x)
+    matches central differences of the residual in x0."""
+    policy = FamilyNMPC(halo_env, solver="rti_split", **kw)
+    obs, _ = halo_env.reset(seed=1)
+    w = _problem(policy, obs)
+    w[: policy._n_u] = 0.3 * np.random.default_rng(0).standard_normal(policy._n_u)
+    lb, ub = w - 0.5, w + 0.5
+    p = policy._p.copy()
+    prep, fb, gn = policy._prepare_fn, policy._feedback_fn, policy._gn
+    prep.inputs[0][:], prep.inputs[1][:], prep.inputs[2][0] = w, p, 0.0
+    prep()
+    model = [o.copy() for o in prep.outputs]
+    for k, v in enumerate((w, p, lb, ub, *model, p[:6])):
+        fb.inputs[k][:] = v
+    fb()
+    for k, v in enumerate((w, p, lb, ub)):
+        gn.inputs[k][:] = v
+    gn.inputs[4][0] = 0.0
+    gn()
+    assert np.allclose(fb.outputs[0], gn.outputs[0], rtol=0, atol=1e-9)  # the step
+    for k in (1, 2, 3):  # the cost at w (the model's, at x0 = xp), the slope, the cost at w + d
+        assert fb.outputs[k][0] == pytest.approx(gn.outputs[k][0], rel=1e-9)
+    n = policy._n
+    h, g, big_g, a, b, f0 = model
+    jac, r = (np.array(v) for v in policy._jacobian_check(w, p))
+    r = r.ravel()
+
+    def central(eps):
+        fd = np.empty((r.size, 6))
+        for k in range(6):
+            e = np.zeros_like(p)
+            e[k] = eps
+            up = np.array(policy._jacobian_check(w, p + e)[1]).ravel()
+            dn = np.array(policy._jacobian_check(w, p - e)[1]).ravel()
+            fd[:, k] = (up - dn) / (2 * eps)
+        return fd
+
+    jx = (4 * central(1e-8) - central(2e-8)) / 3  # Richardson, as for the Jacobian in w
+    scale = np.abs(jx).max()
+    assert np.abs(big_g.reshape(6, n).T - jac.T @ jx).max() <= 1e-6 * scale * np.abs(jac).max()
+    assert np.abs(a - jx.T @ r).max() <= 1e-6 * scale * np.abs(r).max()
+    assert np.abs(b.reshape(6, 6).T - jx.T @ jx).max() <= 1e-6 * scale**2
+    assert f0[0] == pytest.approx(float(r @ r), rel=1e-12)
+
+
+def test_split_rti_flies_like_the_full_solver_and_falls_back(halo_env):
+    full, split = FamilyNMPC(halo_env), FamilyNMPC(halo_env, solver="rti_split")
+    a, b = rollout(halo_env, full, seed=1), rollout(halo_env, split, seed=1)  # (lazy preparation)
+    assert a.success and b.success
+    assert b.summary["dv_total_mps"] == pytest.approx(a.summary["dv_total_mps"], rel=0.03)
+    assert b.summary["distance_mean_km"] == pytest.approx(a.summary["distance_mean_km"], rel=0.03)
+
+    class Spoiled:  # the feedback, made to report a rise in cost once when armed
+        def __init__(self, real):
+            self.real, self.inputs, self.outputs, self.armed = (
+                real,
+                real.inputs,
+                real.outputs,
+                False,
+            )
+
+        def __call__(self):
+            self.real()
+            if self.armed:
+                self.armed = False
+                self.outputs[3][0] = self.outputs[1][0] + 1.0
+
+    split._feedback_fn = Spoiled(split._feedback_fn)
+    actions = []
+    for explicit in (True, False):  # prepare() between samples, or predict preparing itself
+        obs, _ = halo_env.reset(seed=2)
+        split.reset()
+        action, _ = split.predict(obs)  # a cold start: the full solve
+        assert split.last_info[0]["rti"] is False and split.last_info[0]["status"] == "converged"
+        used, taken = [], [action]
+        for k in range(20):
+            if explicit:
+                split.prepare()
+                assert split.last_info[0]["prepare_ms"] > 0
+            obs, _, terminated, _, _ = halo_env.step(action)
+            assert not terminated
+            split._feedback_fn.armed = k == 10  # this feedback does not contract: full solve
+            action, _ = split.predict(obs)
+            info = split.last_info[0]
+            used.append(info["rti"])
+            taken.append(action)
+            assert info["status"] == ("rti" if info["rti"] else "converged")
+        assert used[10] is False and sum(used) >= 15
+        actions.append(np.array(taken))
+    assert np.array_equal(actions[0], actions[1])  # where the preparation runs changes nothing

@@ -45,6 +45,9 @@ if want fuel; then
   python benchmarks/nmpc_fuel.py --disturbances paper --past-nc hold --solver gauss_newton \
     --strategies fixed_chi,reference_trajectory --json "$F/fuel_paper_gn.json" \
     | tee "$F/fuel_paper_gn.txt"
+  python benchmarks/nmpc_fuel.py --disturbances paper --past-nc hold --solver rti_split \
+    --strategies fixed_chi,reference_trajectory --json "$F/fuel_paper_rti_split.json" \
+    | tee "$F/fuel_paper_rti_split.txt"
 fi
 if want montecarlo; then
   # one worker: the solve-time percentiles are the solver's, not a second process's on 2 cores
@@ -59,6 +62,10 @@ if want montecarlo; then
     --solver gauss_newton --env-arg initial_position_sigma_km=30 \
     --env-arg initial_velocity_sigma_mps=0.1 --out "$R/mc_far_gn"
   cp "$R/mc_far_gn/summary.json" "$F/montecarlo_L2Halo_far_gn_summary.json"
+  lunar-gym montecarlo --env lunar_gym/L2Halo-v0 --runs 500 --revs 10 --workers 1 \
+    --solver rti_split --env-arg initial_position_sigma_km=30 \
+    --env-arg initial_velocity_sigma_mps=0.1 --out "$R/mc_far_split"
+  cp "$R/mc_far_split/summary.json" "$F/montecarlo_L2Halo_far_split_summary.json"
 fi
 if want sweeps; then
   for e in L1Lyapunov L2Lyapunov L1Halo L2Halo L1NRHO L2NRHO; do

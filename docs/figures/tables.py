@@ -73,7 +73,8 @@ def presets():
 
 def montecarlo():
     for name in ("montecarlo_L2Halo_summary.json", "montecarlo_L2Halo_far_summary.json",
-                 "montecarlo_L2Halo_far_gn_summary.json"):  # fmt: skip
+                 "montecarlo_L2Halo_far_gn_summary.json",
+                 "montecarlo_L2Halo_far_split_summary.json"):  # fmt: skip
         if not (HERE / name).exists():
             continue
         s = _load(name)
@@ -181,6 +182,12 @@ def rti(full="fuel_paper_gn.json", name="fuel_paper.json"):
               f"{r['dv_total_mps'] / b['dv_total_mps']:.4f} |")  # fmt: skip
 
 
+def rti_split():
+    """The split real-time iteration (preparation and feedback phases) against the full
+    Gauss-Newton solve, same seeds."""
+    rti(name="fuel_paper_rti_split.json")
+
+
 def learned():
     for e in ("L2Halo", "L2NRHO", "L1Lyapunov"):
         p = HERE / f"tradeoff_{e}.json"
@@ -282,6 +289,7 @@ if __name__ == "__main__":
         "chi",
         "strategies",
         "rti",
+        "rti_split",
         "learned",
         "gateway",
         "gateway_tradeoff",

@@ -233,6 +233,20 @@ def test_solver_failures_fall_back_and_the_episode_goes_on(halo_env, monkeypatch
     assert r.summary["solver_failures"] > 0 and r.success
 
 
+class _Spoiled:
+    """A generated step (outputs: step, cost at w, slope, cost at w + d), made to report a rise in
+    cost once when armed: the iteration does not contract."""
+
+    def __init__(self, real):
+        self.real, self.inputs, self.outputs, self.armed = real, real.inputs, real.outputs, False
+
+    def __call__(self):
+        self.real()
+        if self.armed:
+            self.armed = False
+            self.outputs[3][0] = self.outputs[1][0] + 1.0
+
+
 def test_real_time_iteration_flies_like_the_full_solver_and_falls_back(halo_env):
     full, rti = FamilyNMPC(halo_env), FamilyNMPC(halo_env, solver="rti")
     a, b = rollout(halo_env, full, seed=1), rollout(halo_env, rti, seed=1)
@@ -240,22 +254,7 @@ def test_real_time_iteration_flies_like_the_full_solver_and_falls_back(halo_env)
     assert b.summary["dv_total_mps"] == pytest.approx(a.summary["dv_total_mps"], rel=0.03)
     assert b.summary["distance_mean_km"] == pytest.approx(a.summary["distance_mean_km"], rel=0.03)
 
-    class Spoiled:  # the generated step, made to report a rise in cost once when armed
-        def __init__(self, real):
-            self.real, self.inputs, self.outputs, self.armed = (
-                real,
-                real.inputs,
-                real.outputs,
-                False,
-            )
-
-        def __call__(self):
-            self.real()
-            if self.armed:
-                self.armed = False
-                self.outputs[3][0] = self.outputs[1][0] + 1.0
-
-    rti._gn = Spoiled(rti._gn)
+    rti._gn = _Spoiled(rti._gn)
     obs, _ = halo_env.reset(seed=2)
     rti.reset()
     action, _ = rti.predict(obs)  # a cold start: the full solve
@@ -443,22 +442,7 @@ def test_split_rti_flies_like_the_full_solver_and_falls_back(halo_env):
     assert b.summary["dv_total_mps"] == pytest.approx(a.summary["dv_total_mps"], rel=0.03)
     assert b.summary["distance_mean_km"] == pytest.approx(a.summary["distance_mean_km"], rel=0.03)
 
-    class Spoiled:  # the feedback, made to report a rise in cost once when armed
-        def __init__(self, real):
-            self.real, self.inputs, self.outputs, self.armed = (
-                real,
-                real.inputs,
-                real.outputs,
-                False,
-            )
-
-        def __call__(self):
-            self.real()
-            if self.armed:
-                self.armed = False
-                self.outputs[3][0] = self.outputs[1][0] + 1.0
-
-    split._feedback_fn = Spoiled(split._feedback_fn)
+    split._feedback_fn = _Spoiled(split._feedback_fn)
     actions = []
     for explicit in (True, False):  # prepare() between samples, or predict preparing itself
         obs, _ = halo_env.reset(seed=2)

@@ -7,7 +7,8 @@ Prints the median of repeated runs of steps per second for the single env (throu
 with its wrappers) and env-steps per second for the native vector env, with Gymnasium's
 ``Pendulum-v1`` measured in the same run as the machine's yardstick. Targets on a 2-core machine:
 single >= 20,000 steps/s, vector (64) >= 100,000 env-steps/s. Steps that reset count as steps.
-``--compare REF`` measures this tree against git revision REF in the same run (``_util``).
+``--compare REF`` measures this tree against git revision REF in the same run (``_util``);
+``--scaling`` also runs the vector env's batch on one thread, for the second thread's ratio.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import statistics
 import time
 
 import gymnasium as gym
+import numba
 import numpy as np
 from _util import record, run
 
@@ -58,6 +60,8 @@ def main(argv=None) -> None:
     ap.add_argument("--filter-model", choices=("rk4", "dopri", "both"), default="rk4")
     ap.add_argument("--filter-tolerance", type=float, default=None,
                     help="the adaptive model's error control (default: the truth's)")  # fmt: skip
+    ap.add_argument("--scaling", action="store_true",
+                    help="also time the vector env's batch on one thread, in the same run")  # fmt: skip
     args = ap.parse_args(argv)
     pendulum = single_rate(gym.make("Pendulum-v1"), args.steps, args.repeats)
     record("Pendulum-v1 steps/s", pendulum, "steps/s")
@@ -89,6 +93,13 @@ def main(argv=None) -> None:
             f"{label} vector x{args.num_envs}:  {vec:12,.0f} env-steps/s  ({vec / pendulum:.2f}x "
             "Pendulum; target >= 100,000)"
         )
+        if args.scaling and numba.config.NUMBA_NUM_THREADS > 1:  # the batch on one thread
+            threads = numba.config.NUMBA_NUM_THREADS
+            numba.config.NUMBA_NUM_THREADS = 1  # (read by the batch split at every step)
+            one = vector_rate(venv, max(args.steps // args.num_envs, 20), args.repeats)
+            numba.config.NUMBA_NUM_THREADS = threads
+            print(f"{label} vector x{args.num_envs} on one thread: {one:12,.0f} env-steps/s; "
+                  f"{threads} threads give {vec / one:.2f}x")  # fmt: skip
     if len(rates) == 2:
         (s0, v0), (s1, v1) = rates["rk4"], rates["dopri"]
         print(f"filter_model=dopri / rk4: single {s1 / s0:.2f}x, vector {v1 / v0:.2f}x")

@@ -47,7 +47,9 @@ def main() -> None:
     ap.add_argument("--revs", type=float, default=10)
     ap.add_argument("--np", type=int, default=None, help="prediction horizon (default by family)")
     ap.add_argument("--nc", type=int, default=None, help="control horizon (default by family)")
-    ap.add_argument("--solver", default="rti", help="rti (the default), gauss_newton or ipopt")
+    ap.add_argument(
+        "--solver", default="rti", help="rti (the default), rti_split, gauss_newton or ipopt"
+    )
     ap.add_argument("--json")
     args = ap.parse_args()
     rows = []

@@ -58,21 +58,23 @@ def closed_loop(env, policy, revs, seed):
     policy._solve = recording
     obs, _ = env.reset(seed=seed)
     policy.reset()
-    times, prepare, single = [], [], []
+    times, prepared, single = [], [], []
+    prepare = getattr(policy, "prepare", None)  # (None in trees older than the split RTI)
     steps = int(round(revs * env.unwrapped.config.impulses_per_rev))
     for _ in range(steps):
         t0 = time.perf_counter()
         action, _ = policy.predict(obs)
         t1 = time.perf_counter()
-        policy.prepare()  # the split RTI's preparation phase, between samples (else nothing)
+        if prepare is not None:  # the split RTI's preparation phase, between samples
+            prepare()
         times.append((t1 - t0) * 1e3)
-        prepare.append((time.perf_counter() - t1) * 1e3)
+        prepared.append((time.perf_counter() - t1) * 1e3)
         single.append(policy.last_info[0].get("rti", False))
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             break
     policy._solve = real
-    return times, prepare, problems, sum(single) / max(len(single), 1)
+    return times, prepared, problems, sum(single) / max(len(single), 1)
 
 
 class OptiBaseline:

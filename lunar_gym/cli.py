@@ -707,7 +707,9 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--np", type=int, default=None, help="prediction horizon (by family)")
             sp.add_argument("--nc", type=int, default=None, help="control horizon (by family)")
         sp.add_argument("--substeps", type=int, default=None, help="NMPC RK4 substeps N_T")
-        sp.add_argument("--solver", default=None, help="rti (default), gauss_newton or ipopt")
+        sp.add_argument(
+            "--solver", default=None, help="rti (default), rti_split, gauss_newton or ipopt"
+        )
         sp.add_argument("--past-nc", default=None, help="hold (default) or coast")
 
     sm = sub.add_parser("simulate", help="one closed-loop episode of a controller")

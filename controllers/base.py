@@ -8,7 +8,10 @@ evaluate_policy`` and the project's own rollouts accept NMPC and RL agents alike
 ``observation`` is one observation (shape (19,)) or a batch (n, 19); the action has the matching
 shape (3,) or (n, 3), in the env's action units ([-1, 1] per axis, times ``dv_max_mps``).
 ``reset()`` is called at the start of an episode (``predict`` also resets the rows whose
-``episode_start`` is True).
+``episode_start`` is True). A policy may also offer ``prepare()``, work for the next sample that
+can run between samples (the NMPC's split real-time iteration); callers that time the decision
+call it after the action is out (``benchmarks/nmpc_speed.py``), and a policy whose ``prepare`` was
+not called does that work in ``predict``.
 """
 
 from __future__ import annotations

@@ -49,15 +49,15 @@ IPOPT with an exact Hessian, warm-started, for comparison.
 ``"rti"`` (default): real-time iteration, one Gauss-Newton iteration per sample (the same generated
 function) from the shifted previous plan, as in the RTI schemes of the NMPC literature (Diehl,
 Bock & Schloeder 2005) but without their split into a preparation and a feedback phase (the
-function linearises at the current estimate, so it runs after the measurement). The step is kept
-when the cost falls by at least half of what the Gauss-Newton model predicts for it (``f0 -
-f(w + d) >= -slope / 4``, a trust-region style agreement test); when it does not (the iteration
-is not contracting: the problem moved too far from the last plan's), on a cold start (no plan
-yet) and when the sub-manifold changed, the iteration goes on as the first of the full
-Gauss-Newton solve (``last_info``: ``"rti": False``). It is the default because it bounds the
-worst case at the same fuel: on the fuel benchmark its dV is the full solve's to 0.03% on every
-env, and from a poor start (500 runs, 30 km / 0.1 m/s) its solve time's p99 and maximum are
-about a fifth of the full solve's (README, "Monte Carlo").
+function linearises at the current estimate, so it runs after the measurement; ``"rti_split"``
+below has the split). The step is kept when the cost falls by at least half of what the
+Gauss-Newton model predicts for it (``f0 - f(w + d) >= -slope / 4``, a trust-region style
+agreement test); when it does not (the iteration is not contracting: the problem moved too far
+from the last plan's), on a cold start (no plan yet) and when the sub-manifold changed, the
+iteration goes on as the first of the full Gauss-Newton solve (``last_info``: ``"rti": False``).
+It is the default because it bounds the worst case at the same fuel: on the fuel benchmark its dV
+is the full solve's to 0.03% on every env, and from a poor start (500 runs, 30 km / 0.1 m/s) its
+solve time's p99 and maximum are about a fifth of the full solve's (README, "Monte Carlo").
 
 ``"rti_split"``: the real-time iteration with the RTI literature's split into a preparation and a
 feedback phase. After each action (in :meth:`FamilyNMPC.prepare`, between samples, or at the start
@@ -493,9 +493,8 @@ class FamilyNMPC:
             if col is not None:
                 e_u[3:, 3 * col : 3 * col + 3] = ca.MX.eye(3) * unit
             g_u = ca.mtimes(phi, g_u + e_u)
-            g_x = ca.mtimes(
-                phi, g_x
-            )  # d x_i / d x0 (the split RTI's; the other functions ignore it)
+            # d x_i / d x0 (for the split RTI; the other functions do not depend on it)
+            g_x = ca.mtimes(phi, g_x)
             j_chi = min(i, n_chi - 1)
             b, b_s, b_nu = basis(s[j_chi], nus[i])
             l = lqt if i == n_p else lq
@@ -583,7 +582,7 @@ class FamilyNMPC:
             split = compile_functions([prepare, feedback], tag + "_split")
             self._prepare_fn = split["nmpc_rti_prepare"]
             self._feedback_fn = split["nmpc_rti_feedback"]
-        else:
+        if self.solver == "ipopt":
             nlp = {"x": w, "p": p, "f": ca.sumsqr(r)}
             opts = {
                 "expand": True, "print_time": False,
@@ -627,9 +626,7 @@ class FamilyNMPC:
         for i in range(n):
             t0 = time.perf_counter()
             row = self._rows[i]
-            if (
-                row.pending is not None
-            ):  # the split RTI's preparation, when prepare() was not called
+            if row.pending is not None:  # the split RTI's, when prepare() was not called
                 self._prepare(row)
             dv, info = self._act(row, obs2[i])
             info["solve_ms"] = (time.perf_counter() - t0) * 1e3
@@ -809,8 +806,9 @@ class FamilyNMPC:
 
     def _feedback(self, prep: _Prepared):
         """Solver ``"rti_split"``: the feedback phase, one QP on the prepared model moved to the
-        measured state, kept when the cost falls by at least a quarter of what the model predicts
-        (the RTI agreement test); (w, "rti", 1, cost), or (None, ...) to solve in full."""
+        measured state, kept when the true cost falls from the moved model's by at least half of
+        what the model predicts (``"rti"``'s agreement test, m0 - f(w + d) >= -slope / 4); (w,
+        "rti", 1, cost), or (None, ...) to solve in full."""
         fn = self._feedback_fn
         self._load_parameters(fn)
         if self._staged is not prep:

@@ -325,6 +325,8 @@ class FamilyNMPC:
             if not hasattr(base, attr):
                 raise TypeError(f"env must be a lunar_gym family-keeping env; it has no {attr!r}")
         self.strategy = check_choice(strategy, "strategy", STRATEGIES)
+        # chi pinned to the starting member's (and nu to its phase for reference_trajectory)
+        self._pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
         self.solver = check_choice(solver, "solver", SOLVERS)
         self.past_nc = check_choice(past_nc, "past_nc", PAST_NC)
         self.model, self.system, cfg = base.model, base.system, base.config
@@ -683,8 +685,7 @@ class FamilyNMPC:
             row.chi_ref = chi_obs
             if self.strategy == "reference_trajectory":
                 row.nu_table = self._phase_table(chi_obs, nu_obs)
-        pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
-        chi_target = row.chi_ref if pinned else chi_obs
+        chi_target = row.chi_ref if self._pinned else chi_obs
         j = piece_of(self._bounds, chi_target)  # (submanifold_of's kernel, one scalar)
         centre, half = self._set_piece(j)
         bias = d["bias"] if self.use_bias_estimate else None
@@ -742,13 +743,12 @@ class FamilyNMPC:
         """The initial guess (:meth:`_guess`) from the state x, and the bounds into ``_lb``,
         ``_ub``: impulses within +-1, chi within the piece (or pinned to the reference's), nu
         within pi of the guess (or pinned to the reference's phase)."""
-        pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
         guess = self._guess(row, x, ts, chi_obs, nu_obs, j, centre, half)
         n_u, n_chi = self._n_u, self._n_chi
         lb, ub = self._lb, self._ub
         lb[:n_u], ub[:n_u] = -1.0, 1.0
         nu_guess = guess[n_u + n_chi :]
-        if pinned:
+        if self._pinned:
             s_ref = (row.chi_ref - centre) / half
             lb[n_u : n_u + n_chi] = ub[n_u : n_u + n_chi] = s_ref
             guess[n_u : n_u + n_chi] = s_ref
@@ -777,8 +777,7 @@ class FamilyNMPC:
                                self.system.mu, xp)  # fmt: skip
         if not all(math.isfinite(v) for v in xp.tolist()):
             return
-        pinned = self.strategy in ("fixed_orbit", "reference_trajectory")
-        j = piece_of(self._bounds, row.chi_ref if pinned else chi_next)
+        j = piece_of(self._bounds, row.chi_ref if self._pinned else chi_next)
         centre, half = self._set_piece(j)
         self._set_parameters(row, xp, ts, bias, centre, half)
         try:

@@ -61,6 +61,28 @@ def test_codegen_round_trip_and_cache(tmp_path, monkeypatch):
     assert len(list((tmp_path / "nmpc").glob("tiny_*.so"))) == 2
 
 
+def _residual_differences(policy, w, p, wrt: str, eps: float) -> np.ndarray:
+    """The residual's (``policy._jacobian_check``'s) Jacobian by central differences eps and 2 eps
+    apart, Richardson-extrapolated (error of order eps^4: the tube cost's smoothing makes some
+    residuals curve too fast for a plain central difference), in the variables w (``wrt="w"``)
+    or in the initial state p[:6] (``"x0"``)."""
+
+    z0, n = (w, w.size) if wrt == "w" else (p, 6)
+
+    def residual(z):
+        return np.array(policy._jacobian_check(*((z, p) if wrt == "w" else (w, z)))[1]).ravel()
+
+    def central(h):
+        cols = []
+        for k in range(n):
+            e = np.zeros_like(z0)
+            e[k] = h
+            cols.append((residual(z0 + e) - residual(z0 - e)) / (2 * h))
+        return np.stack(cols, axis=1)
+
+    return (4 * central(eps) - central(2 * eps)) / 3
+
+
 @pytest.mark.parametrize(
     "kw",
     [
@@ -79,20 +101,7 @@ def test_residual_jacobian_matches_finite_differences(halo_env, kw):
     rng = np.random.default_rng(0)
     w[: policy._n_u] = 0.3 * rng.standard_normal(policy._n_u)
     jac, r = (np.array(v) for v in policy._jacobian_check(w, policy._p))
-
-    def central(eps):
-        fd = np.empty_like(jac)
-        for k in range(w.size):
-            e = np.zeros_like(w)
-            e[k] = eps
-            up = np.array(policy._jacobian_check(w + e, policy._p)[1]).ravel()
-            dn = np.array(policy._jacobian_check(w - e, policy._p)[1]).ravel()
-            fd[:, k] = (up - dn) / (2 * eps)
-        return fd
-
-    # Richardson's extrapolation of central differences (error of order eps^4): the tube cost's
-    # smoothing makes some residuals curve too fast for a plain central difference
-    fd = (4 * central(1e-6) - central(2e-6)) / 3
+    fd = _residual_differences(policy, w, policy._p, "w", 1e-6)
     assert np.abs(jac - fd).max() <= 1e-6 * np.abs(jac).max()
     # the residual is the cost's: f = |r|^2
     policy._cost.inputs[0][:] = w
@@ -416,18 +425,7 @@ def test_split_rti_model_is_the_gauss_newton_step_with_the_state_sensitivity(hal
     h, g, big_g, a, b, f0 = model
     jac, r = (np.array(v) for v in policy._jacobian_check(w, p))
     r = r.ravel()
-
-    def central(eps):
-        fd = np.empty((r.size, 6))
-        for k in range(6):
-            e = np.zeros_like(p)
-            e[k] = eps
-            up = np.array(policy._jacobian_check(w, p + e)[1]).ravel()
-            dn = np.array(policy._jacobian_check(w, p - e)[1]).ravel()
-            fd[:, k] = (up - dn) / (2 * eps)
-        return fd
-
-    jx = (4 * central(1e-8) - central(2e-8)) / 3  # Richardson, as for the Jacobian in w
+    jx = _residual_differences(policy, w, p, "x0", 1e-8)
     scale = np.abs(jx).max()
     assert np.abs(big_g.reshape(6, n).T - jac.T @ jx).max() <= 1e-6 * scale * np.abs(jac).max()
     assert np.abs(a - jx.T @ r).max() <= 1e-6 * scale * np.abs(r).max()

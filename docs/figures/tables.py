@@ -1,7 +1,7 @@
 """The README's result tables, printed as Markdown from the data files in this folder.
 
-    python docs/figures/tables.py [fuel|presets|montecarlo|compare|sweeps|chi|strategies|rti|learned|gateway|gateway_tradeoff|
-                                   bicircular|bicircular_tradeoff]
+    python docs/figures/tables.py [fuel|presets|montecarlo|compare|sweeps|chi|strategies|rti|rti_split|learned|gateway|
+                                   gateway_tradeoff|bicircular|bicircular_tradeoff]
     python docs/figures/tables.py fuel:fuel_paper_biased.json    # a table of another data file
 
 Each table is a view of one data file written by a command of ``make.sh``; nothing here measures.

@@ -665,7 +665,7 @@ class Simulator:
             self._actions[rows] = 0.0
             every = rows.size == self.n  # (rows are distinct: all of them, in some order)
             for _ in range(cfg.od_intervals):
-                self._advance(self._all_rows if every else rows, self._actions, rngs)
+                self._advance(self._all_rows if every else rows, rngs)
             self.counters["steps"][rows] = 0
             self.counters["reason"][rows] = Termination.NONE
             kernels.observe(*self._kernel_state(), self.params, self._obs_map)
@@ -673,22 +673,23 @@ class Simulator:
             # step ends it
             self.counters["reason"][rows] = Termination.NONE
 
-    def _advance(self, rows: np.ndarray, actions: np.ndarray, rngs) -> None:
-        """One interval of ``rows`` (an index array) with ``actions`` (N, 3) in one kernel call,
-        each row drawing its disturbance normals, its measurement noise and (with the OD error
-        model, with execution errors) their normals from ``rngs[i]`` inside the kernel.
+    def _advance(self, rows: np.ndarray, rngs) -> None:
+        """One interval of ``rows`` (an index array) with the actions in ``self._actions`` (N, 3)
+        in one kernel call, each row drawing its disturbance normals, its measurement noise and
+        (with the OD error model, with execution errors) their normals from ``rngs[i]`` inside
+        the kernel.
 
-        A step of every row of a small simulator (the single env's) with the actions in
-        ``self._actions`` calls the serial kernel compiled for this simulator's argument types,
-        which are fixed when it is made, without numba's per-call type dispatch of its 16
-        arguments: the same compiled code, 3.6 us per call against 7.0 through the dispatcher.
+        A step of every row of a small simulator (the single env's) calls the serial kernel
+        compiled for this simulator's argument types, which are fixed when it is made, without
+        numba's per-call type dispatch of its 16 arguments: the same compiled code, 3.6 us per
+        call against 7.0 through the dispatcher.
         """
         args = (
-            rows, actions, *self._kernel_state(), self._generators(rngs), self._normals,
+            rows, self._actions, *self._kernel_state(), self._generators(rngs), self._normals,
             self._noise, self.disturbances, self.ekf.params, self.params, self.model.kernel_data,
             self._world, self._obs_map,
         )  # fmt: skip
-        if rows is not self._all_rows or actions is not self._actions or self.n > kernels.BLOCK:
+        if rows is not self._all_rows or self.n > kernels.BLOCK:
             kernels.step_rows(*args)
             return
         if self._serial is None:
@@ -714,7 +715,7 @@ class Simulator:
         """
         self._actions[...] = actions
         rows = self._all_rows if active is None else np.flatnonzero(active)
-        self._advance(rows, self._actions, rngs)
+        self._advance(rows, rngs)
         return self._reward.copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
 
     def step_row(self, action: np.ndarray, rng) -> tuple[float, bool, bool]:
@@ -723,7 +724,7 @@ class Simulator:
         if self.n != 1:
             raise ValueError(f"step_row steps a one-row simulator; this one has {self.n} rows")
         self._actions[0] = action
-        self._advance(self._all_rows, self._actions, (rng,))
+        self._advance(self._all_rows, (rng,))
         done = self._done
         return float(self._reward[0]), bool(done[0, 0]), bool(done[0, 1])
 

@@ -147,9 +147,9 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
     * ``filter_tolerance`` (None: ``truth_tolerance``): the adaptive model's error control
       (``filter_model="dopri"`` only). The filter needs far less than the truth's 1e-10: at
       1e-7 its model errs by at most 8.3 m per interval (both end members of every family at
-      every 1/20 of their period, the lowest perilunes included), below the 0.24-1.2 km the paper's noise adds, its NEES stays in the band
-      (6.04 on L2 NRHO, seeds 100-149) and the NRHO env runs faster still (README, "Known
-      limits").
+      every 1/20 of their period, the lowest perilunes included), below the 0.24-1.2 km the
+      paper's noise adds, its NEES stays in the band (6.04 on L2 NRHO, seeds 100-149) and the
+      NRHO env runs faster still (README, "Known limits").
     * ``task`` (``"learning"``): the posing of the problem, a preset of the arguments below left
       at None: ``"learning"`` (``od_intervals`` 1, ``dv_max_mps`` 0.25, ``reward_alive`` 1,
       ``distance_scale_km`` 100, ``distance_cap`` 1, ``dv_scale_mps`` 0.5, no

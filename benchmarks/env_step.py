@@ -8,13 +8,17 @@ with its wrappers) and env-steps per second for the native vector env, with Gymn
 ``Pendulum-v1`` measured in the same run as the machine's yardstick. Targets on a 2-core machine:
 single >= 20,000 steps/s, vector (64) >= 100,000 env-steps/s. Steps that reset count as steps.
 ``--compare REF`` measures this tree against git revision REF in the same run (``_util``);
-``--scaling`` also runs the vector env's batch on one thread, for the second thread's ratio.
+``--scaling`` also runs the vector env's batch on one thread, for the second thread's ratio, and
+the same ratio for a plain vectorised arithmetic loop (the machine's own, whatever the env does);
+``--bounds`` also runs the vector env without the filter (``navigation=False``) and without the
+filter and the disturbance: what is left when those cost nothing, against the same yardstick.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import threading
 import time
 
 import gymnasium as gym
@@ -51,6 +55,49 @@ def vector_rate(venv, steps: int, repeats: int) -> float:
     return statistics.median(rates)
 
 
+@numba.njit(nogil=True)
+def _arithmetic(x, n):
+    """n passes of a multiply-add over x (elementwise, so vectorised): the floating-point units'
+    throughput, with x small enough to stay in the L1 cache."""
+    for _ in range(n):
+        for k in range(x.shape[0]):
+            x[k] = x[k] * 0.999999 + 1e-9
+    return x[0]
+
+
+def machine_scaling(passes: int = 1_000_000) -> float:
+    """How much more arithmetic two threads do than one: the same loop alone, then on two threads
+    at once (each its own array), timed in turn."""
+    xs = [np.ones(2048), np.ones(2048)]
+    _arithmetic(xs[0], 1)
+    t0 = time.perf_counter()
+    _arithmetic(xs[0], passes)
+    alone = time.perf_counter() - t0
+    threads = [threading.Thread(target=_arithmetic, args=(x, passes)) for x in xs]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return 2 * alone / (time.perf_counter() - t0)
+
+
+#: ``--bounds``: the vector env with parts of the pipeline switched off.
+BOUNDS = {
+    "no filter": {"navigation": False},
+    "no filter, no disturbance": {"navigation": False, "disturbance": "none"},
+}
+
+
+def make_vector(args, **kw):
+    """The native vector env of ``args.num_envs`` envs of ``args.env``, warmed up."""
+    venv = gym.make_vec(
+        args.env, num_envs=args.num_envs, vectorization_mode="vector_entry_point", **kw
+    )
+    vector_rate(venv, 20, 1)
+    return venv
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", default="lunar_gym/L2Halo-v0")
@@ -62,10 +109,14 @@ def main(argv=None) -> None:
                     help="the adaptive model's error control (default: the truth's)")  # fmt: skip
     ap.add_argument("--scaling", action="store_true",
                     help="also time the vector env's batch on one thread, in the same run")  # fmt: skip
+    ap.add_argument("--bounds", action="store_true",
+                    help="also time the vector env without the filter, and without the filter "
+                    "and the disturbance, in the same run")  # fmt: skip
     args = ap.parse_args(argv)
     pendulum = single_rate(gym.make("Pendulum-v1"), args.steps, args.repeats)
     record("Pendulum-v1 steps/s", pendulum, "steps/s")
     print(f"Pendulum-v1 (yardstick):       {pendulum:12,.0f} steps/s")
+    batches = max(args.steps // args.num_envs, 20)  # vector steps per timed run
     models = ("rk4", "dopri") if args.filter_model == "both" else (args.filter_model,)
     rates = {}
     for model in models:
@@ -77,11 +128,8 @@ def main(argv=None) -> None:
         env = gym.make(args.env, **kw)
         single_rate(env, 200, 1)  # warm-up: numba and heyoka caches
         single = single_rate(env, args.steps, args.repeats)
-        venv = gym.make_vec(
-            args.env, num_envs=args.num_envs, vectorization_mode="vector_entry_point", **kw
-        )
-        vector_rate(venv, 20, 1)
-        vec = vector_rate(venv, max(args.steps // args.num_envs, 20), args.repeats)
+        venv = make_vector(args, **kw)
+        vec = vector_rate(venv, batches, args.repeats)
         rates[model] = single, vec
         record(f"{label} single env steps/s", single, "steps/s")
         record(f"{label} vector x{args.num_envs} env-steps/s", vec, "env-steps/s")
@@ -96,10 +144,18 @@ def main(argv=None) -> None:
         if args.scaling and numba.config.NUMBA_NUM_THREADS > 1:  # the batch on one thread
             threads = numba.config.NUMBA_NUM_THREADS
             numba.config.NUMBA_NUM_THREADS = 1  # (read by the batch split at every step)
-            one = vector_rate(venv, max(args.steps // args.num_envs, 20), args.repeats)
+            one = vector_rate(venv, batches, args.repeats)
             numba.config.NUMBA_NUM_THREADS = threads
             print(f"{label} vector x{args.num_envs} on one thread: {one:12,.0f} env-steps/s; "
                   f"{threads} threads give {vec / one:.2f}x")  # fmt: skip
+            if model == models[0]:
+                print(f"a vectorised arithmetic loop: 2 threads give {machine_scaling():.2f}x one")
+    if args.bounds:  # the pipeline's parts switched off, one after the other
+        for label, kw in BOUNDS.items():
+            vec = vector_rate(make_vector(args, **kw), batches, args.repeats)
+            record(f"{args.env} {label} vector x{args.num_envs} env-steps/s", vec, "env-steps/s")
+            print(f"{args.env} {label}, vector x{args.num_envs}: {vec:12,.0f} env-steps/s "
+                  f"({vec / pendulum:.2f}x Pendulum)")  # fmt: skip
     if len(rates) == 2:
         (s0, v0), (s1, v1) = rates["rk4"], rates["dopri"]
         print(f"filter_model=dopri / rk4: single {s1 / s0:.2f}x, vector {v1 / v0:.2f}x")

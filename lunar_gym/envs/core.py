@@ -549,6 +549,7 @@ class Simulator:
         width = self.disturbance.normals()
         self._inputs = np.zeros((n, width + 3))
         self._gens = self._gens_src = None  # the typed list of the generators (_generators)
+        self._draws = np.zeros(n, dtype=RESET_DRAWS)  # a reset's draws (its first rows)
         self._views()
         self._all_rows = np.arange(n)
         self._actions = np.zeros((n, 3))  # the actions of a step, as the kernel reads them
@@ -560,13 +561,17 @@ class Simulator:
         self._flat = self.state.view(np.float64).reshape(n, -1)
         self._normals = self._inputs[:, :width].reshape(n, width // 3, 3)
         self._noise = self._inputs[:, width:]
-        # the step kernel compiled for this simulator's argument types (_advance), the reward
-        self._serial = None
+        self._draws_flat = self._draws.view(np.float64).reshape(n, -1)
+        self._draws_start = self._draws["start"]
+        # the kernels compiled for this simulator's argument types (_call), the serial step's
+        # arguments (_advance), the reward
+        self._compiled, self._serial_args = {}, None
         self._reward = self.state["reward"]
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for view in ("_flat", "_normals", "_noise", "_serial", "_reward"):
+        for view in ("_flat", "_normals", "_noise", "_compiled", "_serial_args", "_reward",
+                     "_draws_flat", "_draws_start"):  # fmt: skip
             del state[view]
         state["_gens"] = state["_gens_src"] = None  # made again from the caller's generators
         return state
@@ -629,12 +634,11 @@ class Simulator:
         family point; each a value, or one per row. The draws are made either way.
         """
         cfg, s = self.config, self.system
-        rows = np.asarray(rows, dtype=np.int64)
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
         start = self._start_options(options, rows.size)
-        draws = np.empty(rows.size, dtype=RESET_DRAWS)
+        draws, flat, starts = self._draws[: rows.size], self._draws_flat, self._draws_start
         for key, values in start.items():
             draws[key] = values
-        flat = draws.view(np.float64).reshape(rows.size, -1)
         col = _DRAW_COLUMNS
         disp, est_end = col["dispersion"], col["estimate_error"]
         # with the EKF the estimate error and the first noise; with the OD model its first error
@@ -643,7 +647,7 @@ class Simulator:
         at_once = not any(c.draws_at_start for c in self.disturbance.components)
         for r, i in enumerate(rows.tolist()):
             rng = rngs[i]
-            rng.random(out=draws[r]["start"])  # chi, nu: uniform(lo, hi) in the kernel
+            rng.random(out=starts[r])  # chi, nu: uniform(lo, hi) in the kernel
             if at_once:
                 rng.standard_normal(out=flat[r, disp:last])
                 self.disturbances[i] = self.disturbance.start(rng, s)
@@ -652,16 +656,22 @@ class Simulator:
             self.disturbances[i] = self.disturbance.start(rng, s)
             if last > est_end:  # the estimate error, then the first measurement's noise
                 rng.standard_normal(out=flat[r, est_end:last])
-        failed = kernels.reset_rows(
+        args = (
             rows, draws, *self._kernel_state(), self._p0, self._max_steps, self.ekf.params,
             self.params, self.model.kernel_data, self._world, self.model.period_spline,
             self._obs_map,
         )  # fmt: skip
+        fused = rows.size == self.n <= kernels.BLOCK  # every row of a small simulator: one call
+        if fused:
+            args += (cfg.od_intervals, self._actions, self._generators(rngs), self._normals,
+                     self._noise, self.disturbances)  # fmt: skip
+            failed = self._call(kernels.reset_serial, args)
+        else:
+            failed = kernels.reset_rows(*args)
         if failed >= 0:
             raise FloatingPointError(f"the filter's first update failed in row {failed}")
-        if (
-            cfg.od_intervals
-        ):  # the orbit-determination arc: coasted intervals before the first decision
+        if cfg.od_intervals and not fused:
+            # the orbit-determination arc: coasted intervals before the first decision
             self._actions[rows] = 0.0
             every = rows.size == self.n  # (rows are distinct: all of them, in some order)
             for _ in range(cfg.od_intervals):
@@ -682,19 +692,32 @@ class Simulator:
         A step of every row of a small simulator (the single env's) calls the serial kernel
         compiled for this simulator's argument types, which are fixed when it is made, without
         numba's per-call type dispatch of its 16 arguments: the same compiled code, 3.6 us per
-        call against 7.0 through the dispatcher.
+        call against 7.0 through the dispatcher. Its arguments are held too (made again only
+        when a generator was replaced).
         """
-        args = (
-            rows, self._actions, *self._kernel_state(), self._generators(rngs), self._normals,
-            self._noise, self.disturbances, self.ekf.params, self.params, self.model.kernel_data,
-            self._world, self._obs_map,
-        )  # fmt: skip
-        if rows is not self._all_rows or self.n > kernels.BLOCK:
-            kernels.step_rows(*args)
-            return
-        if self._serial is None:
-            self._serial = kernels.specialised(kernels.step_serial, args)
-        self._serial(*args)
+        gens = self._generators(rngs)
+        serial = rows is self._all_rows and self.n <= kernels.BLOCK
+        args = self._serial_args if serial else None
+        if args is None or args[7] is not gens:  # (the arguments but the generators are held)
+            args = (
+                rows, self._actions, *self._kernel_state(), gens, self._normals, self._noise,
+                self.disturbances, self.ekf.params, self.params, self.model.kernel_data,
+                self._world, self._obs_map,
+            )  # fmt: skip
+            if not serial:
+                kernels.step_rows(*args)
+                return
+            self._serial_args = args
+        self._call(kernels.step_serial, args)
+
+    def _call(self, kernel, args):
+        """``kernel(*args)`` through its specialisation for the types of ``args``, compiled (or
+        loaded from numba's cache) at the first call and held: for arguments whose types are
+        fixed when the simulator is made, without numba's per-call type dispatch."""
+        compiled = self._compiled.get(kernel)
+        if compiled is None:
+            compiled = self._compiled[kernel] = kernels.specialised(kernel, args)
+        return compiled(*args)
 
     def _generators(self, rngs) -> numba.typed.List:
         """``rngs`` as the numba typed list the step kernel draws from (the same generator
@@ -738,6 +761,10 @@ class Simulator:
         """(N, obs_size) float32 observations (see the env manual), as of the last step or reset."""
         return self._obs.astype(np.float32)
 
+    def observation_row(self, i: int) -> np.ndarray:
+        """Row i of :meth:`observations` (the single env's), converting that row only."""
+        return self._obs[i].astype(np.float32)
+
     def _info_spec(self):
         """The ``info`` entries as columns of one block: [(key, column or slice, matrix shape or
         None)], the state's float columns and their unit factors."""
@@ -762,9 +789,12 @@ class Simulator:
         return layout, np.array(cols, dtype=np.int64), np.array(factor)
 
     def _info_block(self) -> np.ndarray:
-        block = np.empty((self.n, self._info_cols.size))
-        kernels.gather(self._flat, self._info_cols, self._info_factor, block)
-        return block
+        """The ``info`` entries of every row, one row of the columns in ``_info_spec`` each (the
+        gather kernel compiled for these arguments' types, which are fixed, called directly)."""
+        args = (self._flat, self._info_cols, self._info_factor,
+                np.empty((self.n, self._info_cols.size)))  # fmt: skip
+        self._call(kernels.gather, args)
+        return args[3]
 
     def infos(self) -> dict:
         """``info`` entries of every row as arrays (one entry per row; see the env manual)."""

@@ -305,7 +305,7 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
             self._renderer.start(sim.state["truth"][0], sim.state["est"][0, :6])
             if self.render_mode == "human":
                 self._renderer.show()
-        return sim.observations()[0], sim.info_row(0)
+        return sim.observation_row(0), sim.info_row(0)
 
     def step(self, action):
         if not self._started:
@@ -315,7 +315,7 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
             raise ValueError(f"action must be 3 finite numbers, got {action!r}")
         sim = self._sim
         reward, terminated, truncated = sim.step_row(a, self.np_random)
-        obs = sim.observations()[0]
+        obs = sim.observation_row(0)
         info = sim.info_row(0)
         if terminated or truncated:
             info["is_success"] = truncated

@@ -40,7 +40,16 @@ from lunar_gym.core.cr3bp import SUN_SIZE
 from lunar_gym.envs.reward import reward
 from lunar_gym.envs.spec import Termination
 
-__all__ = ["step_rows", "step_serial", "specialised", "reset_rows", "observe", "gather", "BLOCK"]
+__all__ = [
+    "step_rows",
+    "step_serial",
+    "specialised",
+    "reset_rows",
+    "reset_serial",
+    "observe",
+    "gather",
+    "BLOCK",
+]
 
 #: Rows per part of a batch split between threads at least; smaller batches run serially.
 BLOCK = 4
@@ -399,6 +408,38 @@ def _reset_block(r0, r1, rows, draws, S, C, p0, max_steps, ekf_params, params, m
     for r in range(r0, r1):
         i = rows[r]
         ok[r] = _reset_row(draws[r], S[i], C[i], p0, max_steps, ekf_p, p, model, world, period, ws)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def reset_serial(rows, draws, S, C, Sf, obs, done, p0, max_steps, ekf_params, params, model, world,
+                 period, obs_map, coast, actions, gens, normals, noise, disturbance):  # fmt: skip
+    """:func:`reset_rows` of a small batch in this thread, then ``coast`` intervals of those rows
+    without an impulse (the orbit-determination arc, as :func:`step_rows` steps them; the steps
+    are not counted and the episodes have not ended), all in one kernel call. Returns the first
+    row whose filter update failed (nothing is coasted then), or -1."""
+    m = rows.shape[0]
+    ok = np.empty(m, dtype=np.bool_)
+    _reset_block(0, m, rows, draws, S, C, p0, max_steps, ekf_params, params, model, world, period,
+                 ok)  # fmt: skip
+    failed = -1
+    for r in range(m):
+        if not ok[r]:
+            failed = rows[r]
+            break
+    if failed < 0 and coast > 0:
+        for r in range(m):
+            for k in range(3):
+                actions[rows[r], k] = 0.0
+        for _ in range(coast):
+            _step_block(0, m, rows, actions, S, C, gens, normals, noise, disturbance, ekf_params,
+                        params, model, world)  # fmt: skip
+        for r in range(m):
+            C[rows[r]].steps = 0
+            C[rows[r]].reason = Termination.NONE
+    observe(S, C, Sf, obs, done, params, obs_map)
+    for r in range(m):
+        C[rows[r]].reason = Termination.NONE
+    return failed
 
 
 def reset_rows(rows, draws, S, C, Sf, obs, done, p0, max_steps, ekf_params, params, model, world,

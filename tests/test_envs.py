@@ -140,7 +140,7 @@ def test_vector_env_matches_single_envs_bit_for_bit(kwargs):
     # the single envs stepped and reset (with its orbit-determination arc) through the kernels'
     # specialisations for their types, one call each, the vector env through numba's dispatcher
     # (and its threads) and the general reset: the same bits
-    serial = {kernels.step_serial, kernels.reset_serial}
+    serial = {kernels.step_serial, kernels.step_reset_serial}
     assert all(serial <= e.unwrapped._sim._compiled.keys() for e in singles)
     assert not serial & venv.unwrapped._sim._compiled.keys()
 

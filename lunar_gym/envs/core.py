@@ -563,14 +563,14 @@ class Simulator:
         self._noise = self._inputs[:, width:]
         self._draws_flat = self._draws.view(np.float64).reshape(n, -1)
         self._draws_start = self._draws["start"]
-        # the kernels compiled for this simulator's argument types (_call), the serial step's
+        # the kernels compiled for this simulator's argument types (_call), the step kernel's
         # arguments (_advance), the reward
-        self._compiled, self._serial_args = {}, None
+        self._compiled, self._step_args = {}, None
         self._reward = self.state["reward"]
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for view in ("_flat", "_normals", "_noise", "_compiled", "_serial_args", "_reward",
+        for view in ("_flat", "_normals", "_noise", "_compiled", "_step_args", "_reward",
                      "_draws_flat", "_draws_start"):  # fmt: skip
             del state[view]
         state["_gens"] = state["_gens_src"] = None  # made again from the caller's generators
@@ -628,13 +628,33 @@ class Simulator:
 
         Row i draws, in this order: chi and nu (uniform), the insertion error, the disturbance's
         episode draws, the initial estimate error and the noise of the first measurement set
-        (:data:`lunar_gym.envs.spec.RESET_DRAWS`); the numerics then run batched. ``options``
-        (``reset(options=...)``) may set the start: ``chi_km`` (within the family's range) and
-        ``nu`` (radians) instead of the drawn ones, ``insertion_error`` False to start on the
-        family point; each a value, or one per row. The draws are made either way.
+        (:data:`lunar_gym.envs.spec.RESET_DRAWS`); the numerics then run batched, the
+        orbit-determination arc (``od_intervals`` coasted intervals before the first decision)
+        included. ``options`` (``reset(options=...)``) may set the start: ``chi_km`` (within the
+        family's range) and ``nu`` (radians) instead of the drawn ones, ``insertion_error``
+        False to start on the family point; each a value, or one per row. The draws are made
+        either way.
         """
-        cfg, s = self.config, self.system
         rows = np.ascontiguousarray(rows, dtype=np.int64)
+        self._step_reset(rows, 0, self._reset_draws(rows, rngs, options), rngs)
+
+    def step_restart(self, actions: np.ndarray, rngs, restart: np.ndarray):
+        """:meth:`step` of the rows not in ``restart`` (a mask over the rows) and, in the same
+        kernel call, new episodes in those of ``restart`` (as :meth:`reset_rows` starts them,
+        their actions unused): what a vector env's autoreset asks. Returns :meth:`step`'s arrays,
+        the restarted rows' being their new episodes' (not ended, their reward that of the
+        start)."""
+        self._actions[...] = actions
+        starting = np.flatnonzero(restart)
+        tasks = np.concatenate([np.flatnonzero(~restart), starting])
+        self._step_reset(tasks, self.n - starting.size, self._reset_draws(starting, rngs, None),
+                         rngs)  # fmt: skip
+        return self._reward.copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
+
+    def _reset_draws(self, rows: np.ndarray, rngs, options) -> np.ndarray:
+        """The draws of new episodes in ``rows`` (see :meth:`reset_rows`), records of
+        ``RESET_DRAWS`` in the held buffer's first rows."""
+        cfg = self.config
         start = self._start_options(options, rows.size)
         draws, flat, starts = self._draws[: rows.size], self._draws_flat, self._draws_start
         for key, values in start.items():
@@ -650,65 +670,53 @@ class Simulator:
             rng.random(out=starts[r])  # chi, nu: uniform(lo, hi) in the kernel
             if at_once:
                 rng.standard_normal(out=flat[r, disp:last])
-                self.disturbances[i] = self.disturbance.start(rng, s)
+                self.disturbances[i] = self.disturbance.start(rng, self.system)
                 continue
             rng.standard_normal(out=flat[r, disp:est_end])
-            self.disturbances[i] = self.disturbance.start(rng, s)
+            self.disturbances[i] = self.disturbance.start(rng, self.system)
             if last > est_end:  # the estimate error, then the first measurement's noise
                 rng.standard_normal(out=flat[r, est_end:last])
+        return draws
+
+    def _step_reset(self, tasks: np.ndarray, n_step: int, draws: np.ndarray, rngs) -> None:
+        """Step ``tasks[:n_step]`` and start episodes in ``tasks[n_step:]`` from ``draws``, in one
+        kernel call (:func:`lunar_gym.envs.kernels.step_reset_rows`; a reset of every row of a
+        small simulator, the single env's, through its held specialisation)."""
         args = (
-            rows, draws, *self._kernel_state(), self._p0, self._max_steps, self.ekf.params,
-            self.params, self.model.kernel_data, self._world, self.model.period_spline,
-            self._obs_map,
+            tasks, n_step, draws, self.config.od_intervals, self._actions, *self._kernel_state(),
+            self._generators(rngs), self._normals, self._noise, self.disturbances, self._p0,
+            self._max_steps, self.ekf.params, self.params, self.model.kernel_data, self._world,
+            self.model.period_spline, self._obs_map,
         )  # fmt: skip
-        fused = rows.size == self.n <= kernels.BLOCK  # every row of a small simulator: one call
-        if fused:
-            args += (cfg.od_intervals, self._actions, self._generators(rngs), self._normals,
-                     self._noise, self.disturbances)  # fmt: skip
-            failed = self._call(kernels.reset_serial, args)
+        if n_step == 0 and tasks.size == self.n <= kernels.BLOCK:
+            failed = self._call(kernels.step_reset_serial, args)
         else:
-            failed = kernels.reset_rows(*args)
+            failed = kernels.step_reset_rows(*args)
         if failed >= 0:
             raise FloatingPointError(f"the filter's first update failed in row {failed}")
-        if cfg.od_intervals and not fused:
-            # the orbit-determination arc: coasted intervals before the first decision
-            self._actions[rows] = 0.0
-            every = rows.size == self.n  # (rows are distinct: all of them, in some order)
-            for _ in range(cfg.od_intervals):
-                self._advance(self._all_rows if every else rows, rngs)
-            self.counters["steps"][rows] = 0
-            self.counters["reason"][rows] = Termination.NONE
-            kernels.observe(*self._kernel_state(), self.params, self._obs_map)
-            # a new episode has not ended, even if the arc carried it out of the tube: its first
-            # step ends it
-            self.counters["reason"][rows] = Termination.NONE
 
-    def _advance(self, rows: np.ndarray, rngs) -> None:
-        """One interval of ``rows`` (an index array) with the actions in ``self._actions`` (N, 3)
-        in one kernel call, each row drawing its disturbance normals, its measurement noise and
-        (with the OD error model, with execution errors) their normals from ``rngs[i]`` inside
-        the kernel.
+    def _advance(self, rngs) -> None:
+        """One interval of every row with the actions in ``self._actions`` (N, 3) in one kernel
+        call, each row drawing its disturbance normals, its measurement noise and (with the OD
+        error model, with execution errors) their normals from ``rngs[i]`` inside the kernel.
 
-        A step of every row of a small simulator (the single env's) calls the serial kernel
-        compiled for this simulator's argument types, which are fixed when it is made, without
-        numba's per-call type dispatch of its 16 arguments: the same compiled code, 3.6 us per
-        call against 7.0 through the dispatcher. Its arguments are held too (made again only
-        when a generator was replaced).
+        The kernel's arguments are held (made again only when a generator was replaced). A small
+        simulator (the single env's) calls the serial kernel compiled for its argument types,
+        which are fixed when it is made, without numba's per-call type dispatch of its 16
+        arguments: the same compiled code, 3.6 us per call against 7.0 through the dispatcher.
         """
         gens = self._generators(rngs)
-        serial = rows is self._all_rows and self.n <= kernels.BLOCK
-        args = self._serial_args if serial else None
-        if args is None or args[7] is not gens:  # (the arguments but the generators are held)
-            args = (
-                rows, self._actions, *self._kernel_state(), gens, self._normals, self._noise,
-                self.disturbances, self.ekf.params, self.params, self.model.kernel_data,
-                self._world, self._obs_map,
+        args = self._step_args
+        if args is None or args[7] is not gens:
+            args = self._step_args = (
+                self._all_rows, self._actions, *self._kernel_state(), gens, self._normals,
+                self._noise, self.disturbances, self.ekf.params, self.params,
+                self.model.kernel_data, self._world, self._obs_map,
             )  # fmt: skip
-            if not serial:
-                kernels.step_rows(*args)
-                return
-            self._serial_args = args
-        self._call(kernels.step_serial, args)
+        if self.n <= kernels.BLOCK:
+            self._call(kernels.step_serial, args)
+        else:
+            kernels.step_rows(*args)
 
     def _call(self, kernel, args):
         """``kernel(*args)`` through its specialisation for the types of ``args``, compiled (or
@@ -729,16 +737,13 @@ class Simulator:
             held = self._gens = numba.typed.List(self._gens_src)
         return held
 
-    def step(self, actions: np.ndarray, rngs, active=None):
-        """Advance the ``active`` rows (default all) by one interval with finite ``actions`` (N, 3),
-        drawing from ``rngs[i]`` for row i.
-
-        Inactive rows are left untouched and draw nothing from their generators. Returns (reward,
-        terminated, truncated) arrays over all rows (meaningful for the active ones).
+    def step(self, actions: np.ndarray, rngs):
+        """Advance every row by one interval with finite ``actions`` (N, 3), drawing from
+        ``rngs[i]`` for row i (:meth:`step_restart` starts some rows afresh instead). Returns
+        (reward, terminated, truncated) arrays over all rows.
         """
         self._actions[...] = actions
-        rows = self._all_rows if active is None else np.flatnonzero(active)
-        self._advance(rows, rngs)
+        self._advance(rngs)
         return self._reward.copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
 
     def step_row(self, action: np.ndarray, rng) -> tuple[float, bool, bool]:
@@ -747,7 +752,7 @@ class Simulator:
         if self.n != 1:
             raise ValueError(f"step_row steps a one-row simulator; this one has {self.n} rows")
         self._actions[0] = action
-        self._advance(self._all_rows, (rng,))
+        self._advance((rng,))
         done = self._done
         return float(self._reward[0]), bool(done[0, 0]), bool(done[0, 1])
 

@@ -44,8 +44,8 @@ __all__ = [
     "step_rows",
     "step_serial",
     "specialised",
-    "reset_rows",
-    "reset_serial",
+    "step_reset_rows",
+    "step_reset_serial",
     "observe",
     "gather",
     "BLOCK",
@@ -280,12 +280,13 @@ def _step_block(r0, r1, rows, actions, S, C, gens, normals, noise, disturbance, 
 _POOL: list = [None, 0]  # the worker threads of the batches and the process that made them
 
 
-def _in_parallel(kernel, m: int, per_part: int, args) -> None:
+def _in_parallel(kernel, m: int, per_part: int, args, weights=None) -> None:
     """kernel(r0, r1, *args) over 0 <= r < m, the range split between this thread and workers.
 
     As many parts as numba may use threads (NUMBA_NUM_THREADS), each of at least ``per_part``
-    rows. The kernels release the GIL; idle workers wait on a queue instead of spinning, so a
-    busy machine does not stall every call (numba's OpenMP pool spins between parallel regions).
+    rows; of equal numbers of rows, or of equal sums of the rows' ``weights`` (m). The kernels
+    release the GIL; idle workers wait on a queue instead of spinning, so a busy machine does not
+    stall every call (numba's OpenMP pool spins between parallel regions).
     """
     parts = max(1, min(numba.config.NUMBA_NUM_THREADS, m // per_part))
     if parts == 1:
@@ -293,7 +294,12 @@ def _in_parallel(kernel, m: int, per_part: int, args) -> None:
         return
     if _POOL[0] is None or _POOL[1] != os.getpid():  # none yet, or inherited through a fork
         _POOL[:] = ThreadPoolExecutor(numba.config.NUMBA_NUM_THREADS - 1, "lunar_gym"), os.getpid()
-    bounds = [m * p // parts for p in range(parts + 1)]
+    if weights is None:
+        bounds = [m * p // parts for p in range(parts + 1)]
+    else:
+        cum = np.cumsum(weights)
+        cuts = np.searchsorted(cum, cum[-1] * np.arange(1, parts) / parts).tolist()
+        bounds = [0, *cuts, m]
     futures = [_POOL[0].submit(kernel, bounds[p], bounds[p + 1], *args) for p in range(1, parts)]
     kernel(0, bounds[1], *args)
     for f in futures:
@@ -410,51 +416,88 @@ def _reset_block(r0, r1, rows, draws, S, C, p0, max_steps, ekf_params, params, m
         ok[r] = _reset_row(draws[r], S[i], C[i], p0, max_steps, ekf_p, p, model, world, period, ws)
 
 
-@numba.njit(cache=True, error_model="numpy")
-def reset_serial(rows, draws, S, C, Sf, obs, done, p0, max_steps, ekf_params, params, model, world,
-                 period, obs_map, coast, actions, gens, normals, noise, disturbance):  # fmt: skip
-    """:func:`reset_rows` of a small batch in this thread, then ``coast`` intervals of those rows
-    without an impulse (the orbit-determination arc, as :func:`step_rows` steps them; the steps
-    are not counted and the episodes have not ended), all in one kernel call. Returns the first
-    row whose filter update failed (nothing is coasted then), or -1."""
-    m = rows.shape[0]
-    ok = np.empty(m, dtype=np.bool_)
-    _reset_block(0, m, rows, draws, S, C, p0, max_steps, ekf_params, params, model, world, period,
-                 ok)  # fmt: skip
-    failed = -1
-    for r in range(m):
-        if not ok[r]:
-            failed = rows[r]
-            break
-    if failed < 0 and coast > 0:
-        for r in range(m):
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _step_reset_block(r0, r1, tasks, n_step, draws, coast, actions, S, C, gens, normals, noise,
+                      disturbance, p0, max_steps, ekf_params, params, model, world, period,
+                      ok):  # fmt: skip
+    """Positions r0 <= r < r1 of ``tasks``: the first ``n_step`` rows of it are stepped
+    (:func:`_step_block`), the others start episodes from ``draws[r - n_step]`` (``ok[r -
+    n_step]`` False when the filter's first update failed) and coast ``coast`` intervals without
+    an impulse, the orbit-determination arc (its steps not counted)."""
+    s1 = min(r1, n_step)
+    if r0 < s1:
+        _step_block(r0, s1, tasks, actions, S, C, gens, normals, noise, disturbance, ekf_params,
+                    params, model, world)  # fmt: skip
+    q0 = max(r0, n_step)
+    if q0 >= r1:
+        return
+    _reset_block(q0 - n_step, r1 - n_step, tasks[n_step:], draws, S, C, p0, max_steps, ekf_params,
+                 params, model, world, period, ok)  # fmt: skip
+    if coast > 0:
+        for r in range(q0, r1):
             for k in range(3):
-                actions[rows[r], k] = 0.0
+                actions[tasks[r], k] = 0.0
         for _ in range(coast):
-            _step_block(0, m, rows, actions, S, C, gens, normals, noise, disturbance, ekf_params,
-                        params, model, world)  # fmt: skip
-        for r in range(m):
-            C[rows[r]].steps = 0
-            C[rows[r]].reason = Termination.NONE
+            _step_block(q0, r1, tasks, actions, S, C, gens, normals, noise, disturbance,
+                        ekf_params, params, model, world)  # fmt: skip
+        for r in range(q0, r1):
+            C[tasks[r]].steps = 0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map):
+    """Score and observe every row, the new episodes (tasks[n_step:]) not ended wherever they
+    start; returns the first of them whose filter update failed, or -1."""
+    for r in range(n_step, tasks.shape[0]):
+        C[tasks[r]].reason = Termination.NONE
     observe(S, C, Sf, obs, done, params, obs_map)
-    for r in range(m):
-        C[rows[r]].reason = Termination.NONE
+    failed = -1
+    for r in range(n_step, tasks.shape[0]):
+        C[tasks[r]].reason = Termination.NONE
+        if failed < 0 and not ok[r - n_step]:
+            failed = tasks[r]
     return failed
 
 
-def reset_rows(rows, draws, S, C, Sf, obs, done, p0, max_steps, ekf_params, params, model, world,
-               period, obs_map) -> int:  # fmt: skip
-    """Start episodes in ``rows`` from their draws (k records of ``RESET_DRAWS``), then score and
-    observe every row. The control interval is the period at chi (``period``, the model's spline)
-    over ``impulses_per_rev``. The estimate is truth + sqrt(p0) * error with covariance ``p0``
-    (n_est x n_est), updated with the first measurement. Returns the first row whose filter update
-    failed, or -1."""
-    ok = np.empty(rows.shape[0], dtype=np.bool_)
-    args = (rows, draws, S, C, p0, max_steps, ekf_params, params, model, world, period, ok)
-    _in_parallel(_reset_block, rows.shape[0], 2, args)  # resets are few: parts of two rows or more
-    observe(S, C, Sf, obs, done, params, obs_map)
-    C["reason"][rows] = Termination.NONE  # a new episode has not ended, wherever it starts
-    return int(rows[np.argmin(ok)]) if not ok.all() else -1
+@numba.njit(cache=True, error_model="numpy")
+def step_reset_serial(tasks, n_step, draws, coast, actions, S, C, Sf, obs, done, gens, normals,
+                      noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
+                      obs_map):  # fmt: skip
+    """:func:`step_reset_rows` of a small batch, in this thread: one kernel call."""
+    ok = np.empty(tasks.shape[0] - n_step, dtype=np.bool_)
+    _step_reset_block(0, tasks.shape[0], tasks, n_step, draws, coast, actions, S, C, gens,
+                      normals, noise, disturbance, p0, max_steps, ekf_params, params, model, world,
+                      period, ok)  # fmt: skip
+    return _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map)
+
+
+def step_reset_rows(tasks, n_step, draws, coast, actions, S, C, Sf, obs, done, gens, normals,
+                    noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
+                    obs_map) -> int:  # fmt: skip
+    """Step the rows ``tasks[:n_step]`` (as :func:`step_rows`) and start episodes in the rows
+    ``tasks[n_step:]`` from their ``draws`` (records of ``RESET_DRAWS``, in that order), each new
+    episode coasting ``coast`` intervals with no impulse, all in one parallel call; then score
+    and observe every row. Returns the first new episode's row whose filter update failed, or -1
+    (the states of the new episodes are then unspecified).
+
+    A start: the control interval is the period at chi (``period``, the model's spline) over
+    ``impulses_per_rev``; the estimate is truth + sqrt(p0) * error with covariance ``p0`` (n_est
+    x n_est), updated with the first measurement. Each row does what it would alone, so the
+    results are those of stepping, then starting, in separate calls. The batch is split between
+    threads by the rows' work: a start with its coast counts as 1 + ``coast`` steps.
+    """
+    m = tasks.shape[0]
+    args = (tasks, n_step, draws, coast, actions, S, C, Sf, obs, done, gens, normals, noise,
+            disturbance, p0, max_steps, ekf_params, params, model, world, period, obs_map)  # fmt: skip
+    if m <= BLOCK:
+        return step_reset_serial(*args)
+    ok = np.empty(m - n_step, dtype=np.bool_)
+    weights = np.ones(m)
+    weights[n_step:] = 1.0 + coast
+    part = (tasks, n_step, draws, coast, actions, S, C, gens, normals, noise, disturbance, p0,
+            max_steps, ekf_params, params, model, world, period, ok)  # fmt: skip
+    _in_parallel(_step_reset_block, m, BLOCK, part, weights)
+    return _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map)
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -81,13 +81,14 @@ class FamilyKeepingVectorEnv(ObservationDecoders, VectorEnv):
                 f"actions must be finite with shape ({self.num_envs}, 3), got {a.shape}"
             )
         sim = self._sim
-        resetting = np.flatnonzero(self._needs_reset)
-        reward, terminated, truncated = sim.step(a, self._rngs, active=~self._needs_reset)
-        if resetting.size:  # NEXT_STEP autoreset: these rows start afresh instead
-            sim.reset_rows(resetting, self._rngs)
+        resetting = self._needs_reset
+        if resetting.any():  # NEXT_STEP autoreset: these rows start afresh instead, same call
+            reward, terminated, truncated = sim.step_restart(a, self._rngs, resetting)
             reward[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
+        else:
+            reward, terminated, truncated = sim.step(a, self._rngs)
         infos = self._infos()
         done = terminated | truncated
         if done.any():

@@ -550,6 +550,11 @@ class Simulator:
         self._inputs = np.zeros((n, width + 3))
         self._gens = self._gens_src = None  # the typed list of the generators (_generators)
         self._draws = np.zeros(n, dtype=RESET_DRAWS)  # a reset's draws (its first rows)
+        # the episode record of a disturbance whose start draws nothing (None if it draws)
+        self._episode_record = (
+            None if any(c.draws_at_start for c in self.disturbance.components)
+            else self.disturbance.start(np.random.default_rng(0), self.system)
+        )  # fmt: skip
         self._views()
         self._all_rows = np.arange(n)
         self._actions = np.zeros((n, 3))  # the actions of a step, as the kernel reads them
@@ -663,14 +668,15 @@ class Simulator:
         disp, est_end = col["dispersion"], col["estimate_error"]
         # with the EKF the estimate error and the first noise; with the OD model its first error
         last = col["chi"] if cfg.navigation else (col["noise"] if cfg.od_errors else est_end)
-        # a disturbance that draws nothing at the start: one call for all the normals
-        at_once = not any(c.draws_at_start for c in self.disturbance.components)
+        # a disturbance that draws nothing at the start: one call for all the normals, and the
+        # same episode record for every episode (made once)
+        at_once = self._episode_record is not None
         for r, i in enumerate(rows.tolist()):
             rng = rngs[i]
             rng.random(out=starts[r])  # chi, nu: uniform(lo, hi) in the kernel
             if at_once:
                 rng.standard_normal(out=flat[r, disp:last])
-                self.disturbances[i] = self.disturbance.start(rng, self.system)
+                self.disturbances[i] = self._episode_record
                 continue
             rng.standard_normal(out=flat[r, disp:est_end])
             self.disturbances[i] = self.disturbance.start(rng, self.system)

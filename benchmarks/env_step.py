@@ -4,9 +4,10 @@
                                   [--filter-model rk4|dopri|both] [--filter-tolerance TOL]
 
 Prints the median of repeated runs of steps per second for the single env (through ``gym.make``,
-with its wrappers) and env-steps per second for the native vector env, with Gymnasium's
-``Pendulum-v1`` measured in the same run as the machine's yardstick. Targets on a 2-core machine:
-single >= 20,000 steps/s, vector (64) >= 100,000 env-steps/s. Steps that reset count as steps.
+with its wrappers), its time per reset, and env-steps per second for the native vector env, with
+Gymnasium's ``Pendulum-v1`` measured in the same run as the machine's yardstick. Targets on a 2-core
+machine: single >= 20,000 steps/s, vector (64) >= 100,000 env-steps/s. Steps that reset count as
+steps.
 ``--compare REF`` measures this tree against git revision REF in the same run (``_util``);
 ``--scaling`` also runs the vector env's batch on one thread, for the second thread's ratio, and
 the same ratio for a plain vectorised arithmetic loop (the machine's own, whatever the env does);
@@ -41,6 +42,18 @@ def single_rate(env, steps: int, repeats: int) -> float:
                 env.reset()
         rates.append(steps / (time.perf_counter() - t0))
     return statistics.median(rates)
+
+
+def reset_time(env, resets: int, repeats: int) -> float:
+    """Median seconds per ``env.reset()`` (the orbit-determination arc included)."""
+    env.reset(seed=0)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(resets):
+            env.reset()
+        times.append((time.perf_counter() - t0) / resets)
+    return statistics.median(times)
 
 
 def vector_rate(venv, steps: int, repeats: int) -> float:
@@ -128,15 +141,18 @@ def main(argv=None) -> None:
         env = gym.make(args.env, **kw)
         single_rate(env, 200, 1)  # warm-up: numba and heyoka caches
         single = single_rate(env, args.steps, args.repeats)
+        reset = reset_time(env, max(args.steps // 10, 20), args.repeats)
         venv = make_vector(args, **kw)
         vec = vector_rate(venv, batches, args.repeats)
         rates[model] = single, vec
         record(f"{label} single env steps/s", single, "steps/s")
+        record(f"{label} single env reset us", reset * 1e6, "us", higher_is_better=False)
         record(f"{label} vector x{args.num_envs} env-steps/s", vec, "env-steps/s")
         print(
             f"{label} single env:  {single:12,.0f} steps/s  ({single / pendulum:.2f}x Pendulum; "
             "target >= 20,000)"
         )
+        print(f"{label} single env reset: {reset * 1e6:10.1f} us")
         print(
             f"{label} vector x{args.num_envs}:  {vec:12,.0f} env-steps/s  ({vec / pendulum:.2f}x "
             "Pendulum; target >= 100,000)"

@@ -104,11 +104,13 @@ def test_render_modes(monkeypatch):
      {"disturbance": Disturbance((SunGravity(),))}, {"navigation": False, "observation": "truth"},
      {"dv_error_fraction": 0.05, "dv_pointing_error_deg": 2.0, "dv_min_mps": 0.05},
      {"navigation": False, "od_position_sigma_km": 1.0, "od_velocity_sigma_mps": 0.01},
-     {"filter_model": "dopri", "disturbance": "paper_biased", "estimate_bias": True}],
+     {"filter_model": "dopri", "disturbance": "paper_biased", "estimate_bias": True},
+     {"od_intervals": 0}, {"od_intervals": 2}],
 )  # fmt: skip
 def test_vector_env_matches_single_envs_bit_for_bit(kwargs):
     # 9 envs: past the parallel kernels' block size; full-size random impulses end episodes at
-    # different steps, so active and autoresetting rows mix
+    # different steps, so active and autoresetting rows mix in one kernel call (the restarts'
+    # orbit-determination arcs of 0, 1 (the default) and 2 intervals with them)
     n = 9
     venv = gym.make_vec("lunar_gym/L2Halo-v0", num_envs=n, vectorization_mode="vector_entry_point",
                         revolutions=0.5, **kwargs)  # fmt: skip

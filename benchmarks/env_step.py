@@ -25,7 +25,7 @@ import time
 import gymnasium as gym
 import numba
 import numpy as np
-from _util import record, run
+from _util import median_time, record, run
 
 import lunar_gym  # noqa: F401
 
@@ -47,13 +47,7 @@ def single_rate(env, steps: int, repeats: int) -> float:
 def reset_time(env, resets: int, repeats: int) -> float:
     """Median seconds per ``env.reset()`` (the orbit-determination arc included)."""
     env.reset(seed=0)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(resets):
-            env.reset()
-        times.append((time.perf_counter() - t0) / resets)
-    return statistics.median(times)
+    return median_time(env.reset, repeats, resets)
 
 
 def vector_rate(venv, steps: int, repeats: int) -> float:

@@ -654,7 +654,7 @@ class Simulator:
         tasks = np.concatenate([np.flatnonzero(~restart), starting])
         self._step_reset(tasks, self.n - starting.size, self._reset_draws(starting, rngs, None),
                          rngs)  # fmt: skip
-        return self._reward.copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
+        return self._outcome()
 
     def _reset_draws(self, rows: np.ndarray, rngs, options) -> np.ndarray:
         """The draws of new episodes in ``rows`` (see :meth:`reset_rows`), records of
@@ -686,15 +686,16 @@ class Simulator:
 
     def _step_reset(self, tasks: np.ndarray, n_step: int, draws: np.ndarray, rngs) -> None:
         """Step ``tasks[:n_step]`` and start episodes in ``tasks[n_step:]`` from ``draws``, in one
-        kernel call (:func:`lunar_gym.envs.kernels.step_reset_rows`; a reset of every row of a
-        small simulator, the single env's, through its held specialisation)."""
+        kernel call (:func:`lunar_gym.envs.kernels.step_reset_rows`; a small batch, the single
+        env's reset, through the serial kernel's held specialisation: the arguments' types are
+        fixed whatever the rows)."""
         args = (
             tasks, n_step, draws, self.config.od_intervals, self._actions, *self._kernel_state(),
             self._generators(rngs), self._normals, self._noise, self.disturbances, self._p0,
             self._max_steps, self.ekf.params, self.params, self.model.kernel_data, self._world,
             self.model.period_spline, self._obs_map,
         )  # fmt: skip
-        if n_step == 0 and tasks.size == self.n <= kernels.BLOCK:
+        if tasks.size <= kernels.BLOCK:
             failed = self._call(kernels.step_reset_serial, args)
         else:
             failed = kernels.step_reset_rows(*args)
@@ -750,6 +751,10 @@ class Simulator:
         """
         self._actions[...] = actions
         self._advance(rngs)
+        return self._outcome()
+
+    def _outcome(self):
+        """(reward, terminated, truncated) arrays over all rows, as of the last kernel call."""
         return self._reward.copy(), self._done[:, 0].copy(), self._done[:, 1].copy()
 
     def step_row(self, action: np.ndarray, rng) -> tuple[float, bool, bool]:

@@ -555,6 +555,8 @@ class Simulator:
             None if any(c.draws_at_start for c in self.disturbance.components)
             else self.disturbance.start(np.random.default_rng(0), self.system)
         )  # fmt: skip
+        if self._episode_record is not None:
+            self.disturbances[:] = self._episode_record
         self._views()
         self._all_rows = np.arange(n)
         self._actions = np.zeros((n, 3))  # the actions of a step, as the kernel reads them
@@ -641,7 +643,7 @@ class Simulator:
         either way.
         """
         rows = np.ascontiguousarray(rows, dtype=np.int64)
-        self._step_reset(rows, 0, self._reset_draws(rows, rngs, options), rngs)
+        self._step_reset(rows, 0, *self._reset_draws(rows, rngs, options), rngs)
 
     def step_restart(self, actions: np.ndarray, rngs, restart: np.ndarray):
         """:meth:`step` of the rows not in ``restart`` (a mask over the rows) and, in the same
@@ -652,13 +654,21 @@ class Simulator:
         self._actions[...] = actions
         starting = np.flatnonzero(restart)
         tasks = np.concatenate([np.flatnonzero(~restart), starting])
-        self._step_reset(tasks, self.n - starting.size, self._reset_draws(starting, rngs, None),
+        self._step_reset(tasks, self.n - starting.size, *self._reset_draws(starting, rngs, None),
                          rngs)  # fmt: skip
         return self._outcome()
 
-    def _reset_draws(self, rows: np.ndarray, rngs, options) -> np.ndarray:
+    def _reset_draws(self, rows: np.ndarray, rngs, options) -> tuple[np.ndarray, int]:
         """The draws of new episodes in ``rows`` (see :meth:`reset_rows`), records of
-        ``RESET_DRAWS`` in the held buffer's first rows."""
+        ``RESET_DRAWS`` in the held buffer's first rows, and how many normals the kernel draws
+        into each (-1: all drawn here).
+
+        With a disturbance whose components draw nothing at the start, every episode has the same
+        disturbance record (made once, for every row) and the kernel makes the draws from each
+        row's generator (:func:`lunar_gym.envs.kernels._draw_start`, numpy's bits); otherwise
+        they are made here, the disturbance's own draws between the dispersion and the estimate
+        error.
+        """
         cfg = self.config
         start = self._start_options(options, rows.size)
         draws, flat, starts = self._draws[: rows.size], self._draws_flat, self._draws_start
@@ -668,29 +678,27 @@ class Simulator:
         disp, est_end = col["dispersion"], col["estimate_error"]
         # with the EKF the estimate error and the first noise; with the OD model its first error
         last = col["chi"] if cfg.navigation else (col["noise"] if cfg.od_errors else est_end)
-        # a disturbance that draws nothing at the start: one call for all the normals, and the
-        # same episode record for every episode (made once)
-        at_once = self._episode_record is not None
+        if self._episode_record is not None:
+            return draws, last - disp
         for r, i in enumerate(rows.tolist()):
             rng = rngs[i]
             rng.random(out=starts[r])  # chi, nu: uniform(lo, hi) in the kernel
-            if at_once:
-                rng.standard_normal(out=flat[r, disp:last])
-                self.disturbances[i] = self._episode_record
-                continue
             rng.standard_normal(out=flat[r, disp:est_end])
             self.disturbances[i] = self.disturbance.start(rng, self.system)
             if last > est_end:  # the estimate error, then the first measurement's noise
                 rng.standard_normal(out=flat[r, est_end:last])
-        return draws
+        return draws, -1
 
-    def _step_reset(self, tasks: np.ndarray, n_step: int, draws: np.ndarray, rngs) -> None:
-        """Step ``tasks[:n_step]`` and start episodes in ``tasks[n_step:]`` from ``draws``, in one
+    def _step_reset(self, tasks: np.ndarray, n_step: int, draws: np.ndarray, n_normals: int,
+                    rngs) -> None:  # fmt: skip
+        """Step ``tasks[:n_step]`` and start episodes in ``tasks[n_step:]`` from ``draws`` (the
+        kernel drawing ``n_normals`` normals into each if >= 0, see :meth:`_reset_draws`), in one
         kernel call (:func:`lunar_gym.envs.kernels.step_reset_rows`; a small batch, the single
         env's reset, through the serial kernel's held specialisation: the arguments' types are
         fixed whatever the rows)."""
         args = (
-            tasks, n_step, draws, self.config.od_intervals, self._actions, *self._kernel_state(),
+            tasks, n_step, draws, n_normals, self.config.od_intervals, self._actions,
+            *self._kernel_state(),
             self._generators(rngs), self._normals, self._noise, self.disturbances, self._p0,
             self._max_steps, self.ekf.params, self.params, self.model.kernel_data, self._world,
             self.model.period_spline, self._obs_map,

@@ -406,19 +406,41 @@ def _reset_row(draws, row, cnt, p0, max_steps, ekf_p, p, model, world, period, w
                    model, world, ws)  # fmt: skip
 
 
+@numba.njit(cache=True, inline="always")
+def _draw_start(g, d, n_normals):
+    """A start's draws into the record d (:data:`~lunar_gym.envs.spec.RESET_DRAWS`) from the
+    row's generator g, in the order and with the bits of numpy's calls that would make them: the
+    two uniforms of ``start``, then ``n_normals`` normals filling ``dispersion``,
+    ``estimate_error`` and ``noise`` in turn (the record's order)."""
+    d.start[0] = g.random()
+    d.start[1] = g.random()
+    for k in range(n_normals):
+        v = g.standard_normal()
+        if k < 6:
+            d.dispersion[k] = v
+        elif k < 12:
+            d.estimate_error[k - 6] = v
+        else:
+            d.noise[k - 12] = v
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _reset_block(r0, r1, rows, draws, S, C, p0, max_steps, ekf_params, params, model, world,
-                 period, ok):  # fmt: skip
+def _reset_block(r0, r1, rows, draws, n_normals, gens, S, C, p0, max_steps, ekf_params, params,
+                 model, world, period, ok):  # fmt: skip
+    """Start the episodes of ``rows[r0:r1]`` from ``draws[r0:r1]``, first drawn here from each
+    row's generator (:func:`_draw_start`) when ``n_normals`` >= 0 (-1: drawn by the caller)."""
     p, ekf_p = params[0], ekf_params[0]
     ws = _workspace(model, S[0].est.shape[0], p.hold_slots)
     for r in range(r0, r1):
         i = rows[r]
+        if n_normals >= 0:
+            _draw_start(gens[i], draws[r], n_normals)
         ok[r] = _reset_row(draws[r], S[i], C[i], p0, max_steps, ekf_p, p, model, world, period, ws)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _step_reset_block(r0, r1, tasks, n_step, draws, coast, actions, S, C, gens, normals, noise,
-                      disturbance, p0, max_steps, ekf_params, params, model, world, period,
+def _step_reset_block(r0, r1, tasks, n_step, draws, n_normals, coast, actions, S, C, gens, normals,
+                      noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
                       ok):  # fmt: skip
     """Positions r0 <= r < r1 of ``tasks``: the first ``n_step`` rows of it are stepped
     (:func:`_step_block`), the others start episodes from ``draws[r - n_step]`` (``ok[r -
@@ -431,8 +453,8 @@ def _step_reset_block(r0, r1, tasks, n_step, draws, coast, actions, S, C, gens, 
     q0 = max(r0, n_step)
     if q0 >= r1:
         return
-    _reset_block(q0 - n_step, r1 - n_step, tasks[n_step:], draws, S, C, p0, max_steps, ekf_params,
-                 params, model, world, period, ok)  # fmt: skip
+    _reset_block(q0 - n_step, r1 - n_step, tasks[n_step:], draws, n_normals, gens, S, C, p0,
+                 max_steps, ekf_params, params, model, world, period, ok)  # fmt: skip
     if coast > 0:
         for r in range(q0, r1):
             for k in range(3):
@@ -460,22 +482,23 @@ def _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def step_reset_serial(tasks, n_step, draws, coast, actions, S, C, Sf, obs, done, gens, normals,
-                      noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
-                      obs_map):  # fmt: skip
+def step_reset_serial(tasks, n_step, draws, n_normals, coast, actions, S, C, Sf, obs, done, gens,
+                      normals, noise, disturbance, p0, max_steps, ekf_params, params, model, world,
+                      period, obs_map):  # fmt: skip
     """:func:`step_reset_rows` of a small batch, in this thread: one kernel call."""
     ok = np.empty(tasks.shape[0] - n_step, dtype=np.bool_)
-    _step_reset_block(0, tasks.shape[0], tasks, n_step, draws, coast, actions, S, C, gens,
-                      normals, noise, disturbance, p0, max_steps, ekf_params, params, model, world,
-                      period, ok)  # fmt: skip
+    _step_reset_block(0, tasks.shape[0], tasks, n_step, draws, n_normals, coast, actions, S, C,
+                      gens, normals, noise, disturbance, p0, max_steps, ekf_params, params, model,
+                      world, period, ok)  # fmt: skip
     return _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map)
 
 
-def step_reset_rows(tasks, n_step, draws, coast, actions, S, C, Sf, obs, done, gens, normals,
-                    noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
-                    obs_map) -> int:  # fmt: skip
+def step_reset_rows(tasks, n_step, draws, n_normals, coast, actions, S, C, Sf, obs, done, gens,
+                    normals, noise, disturbance, p0, max_steps, ekf_params, params, model, world,
+                    period, obs_map) -> int:  # fmt: skip
     """Step the rows ``tasks[:n_step]`` (as :func:`step_rows`) and start episodes in the rows
-    ``tasks[n_step:]`` from their ``draws`` (records of ``RESET_DRAWS``, in that order), each new
+    ``tasks[n_step:]`` from their ``draws`` (records of ``RESET_DRAWS``, in that order; with
+    ``n_normals`` >= 0 their random numbers are drawn here, see :func:`_draw_start`), each new
     episode coasting ``coast`` intervals with no impulse, all in one parallel call; then score
     and observe every row. Returns the first new episode's row whose filter update failed, or -1
     (the states of the new episodes are then unspecified).
@@ -487,15 +510,16 @@ def step_reset_rows(tasks, n_step, draws, coast, actions, S, C, Sf, obs, done, g
     threads by the rows' work: a start with its coast counts as 1 + ``coast`` steps.
     """
     m = tasks.shape[0]
-    args = (tasks, n_step, draws, coast, actions, S, C, Sf, obs, done, gens, normals, noise,
-            disturbance, p0, max_steps, ekf_params, params, model, world, period, obs_map)  # fmt: skip
+    args = (tasks, n_step, draws, n_normals, coast, actions, S, C, Sf, obs, done, gens, normals,
+            noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
+            obs_map)  # fmt: skip
     if m <= BLOCK:
         return step_reset_serial(*args)
     ok = np.empty(m - n_step, dtype=np.bool_)
     weights = np.ones(m)
     weights[n_step:] = 1.0 + coast
-    part = (tasks, n_step, draws, coast, actions, S, C, gens, normals, noise, disturbance, p0,
-            max_steps, ekf_params, params, model, world, period, ok)  # fmt: skip
+    part = (tasks, n_step, draws, n_normals, coast, actions, S, C, gens, normals, noise,
+            disturbance, p0, max_steps, ekf_params, params, model, world, period, ok)  # fmt: skip
     _in_parallel(_step_reset_block, m, BLOCK, part, weights)
     return _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map)
 

@@ -8,10 +8,19 @@ the env targets (20,000 steps/s at N = 1, 100,000 env-steps/s at N = 64); and, a
 baseline, the same filter written plainly in numpy (batch of one) with the ratio and the largest
 difference between the two after one step.
 
-Run: PYTHONPATH=. python benchmarks/navigation_speed.py [--compare REF]
+``--strides`` instead measures the covariance stride (:mod:`lunar_gym.core.ekf`): on the
+estimates of env runs of the L1 Lyapunov, L2 halo and L2 NRHO envs (each env's own interval and
+substeps), the time update's speed with strides 1 (the covariance over every substep), 2, 4, 5
+and 10 against stride 1 in the same run, the state's largest difference (none: the state does not
+depend on the stride) and the covariance's largest whitened difference from stride 1's, the
+largest eigenvalue of L^-1 (P_k - P_1) L^-T with P_1 = L L^T.
+
+Run: PYTHONPATH=. python benchmarks/navigation_speed.py [--compare REF] [--strides]
 """
 
 from __future__ import annotations
+
+import functools
 
 import numba
 import numpy as np
@@ -116,7 +125,55 @@ def _numpy_time(ekf: EKF, x, P, z) -> float:
     return median_time(lambda: numpy_step(ekf, x, P, z), 5)
 
 
+def _env_estimates(env_id: str, episodes: int = 6, steps: int = 40):
+    """Estimates, covariances and intervals met in uncontrolled runs of ``env_id``, and its
+    filter's substeps."""
+    import gymnasium as gym
+
+    import lunar_gym  # noqa: F401  (registers the envs)
+
+    env = gym.make(env_id, tube_radius_km=20_000, filter_covariance_stride=1)
+    sim = env.unwrapped._sim
+    xs, Ps, dts = [], [], []
+    for seed in range(episodes):
+        env.reset(seed=seed)
+        for _ in range(steps):
+            xs.append(sim.state["est"][0].copy())
+            Ps.append(sim.state["cov"][0].copy())
+            dts.append(float(sim.state["dt"][0]))
+            _, _, term, trunc, _ = env.step(np.zeros(3, np.float32))
+            if term or trunc:
+                break
+    return np.array(xs), np.array(Ps), np.array(dts), sim.filter_substeps, sim.accel_psd
+
+
+def strides() -> None:
+    """The covariance stride's speed and difference (see the module docstring)."""
+    print(f"{'env':<18} {'stride':>6} {'predict us':>11} {'ratio':>6} {'state diff':>11} "
+          f"{'cov diff max':>13} {'median':>9}")  # fmt: skip
+    for env_id in ("lunar_gym/L1Lyapunov-v0", "lunar_gym/L2Halo-v0", "lunar_gym/L2NRHO-v0"):
+        x, P, dt, substeps, psd = _env_estimates(env_id)
+        name = env_id.split("/")[1]
+        base = None
+        for k in (1, 2, 4, 5, 10):
+            ekf = EKF(None, substeps, SYSTEM, accel_psd=psd, covariance_stride=k)
+            ekf.parallel_threshold = len(x) + 1  # one thread: the arithmetic, not the threads
+            xo, Po = ekf.predict(x, P, dt)
+            t = median_time(functools.partial(ekf.predict, x, P, dt), 7, 3) / len(x)
+            if base is None:  # stride 1, and its covariance's Cholesky factors inverted
+                base = t, xo, Po, np.linalg.inv(np.linalg.cholesky(Po))
+            t1, x1, P1, Li = base
+            w = np.einsum("nij,njk,nlk->nil", Li, Po - P1, Li)
+            err = np.abs(np.linalg.eigvalsh(0.5 * (w + w.transpose(0, 2, 1)))).max(axis=1)
+            record(f"{name} predict stride {k}, us", t * 1e6, "us", higher_is_better=False)
+            print(f"{name:<18} {k:>6} {t * 1e6:>11.2f} {t1 / t:>5.2f}x "
+                  f"{np.abs(xo - x1).max():>11.1e} {err.max():>13.1e} {np.median(err):>9.1e}")  # fmt: skip
+
+
 def main(argv=None) -> None:
+    if argv is not None and "--strides" in argv:
+        strides()
+        return
     print(
         f"EKF step: dt = T/20 = {DT:.4f} TU ({SYSTEM.to_days(DT):.3f} days), {SUBSTEPS} RK4 "
         f"substeps, 1 range/LOS update; numba threads: {numba.get_num_threads()}"

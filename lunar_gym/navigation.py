@@ -22,12 +22,14 @@ on the sphere (unlike azimuth and elevation at the poles)::
 Filter
 ------
 :class:`EKF` estimates ``[x, y, z, vx, vy, vz]`` or, with ``estimate_bias=True``, also a constant
-acceleration bias ``[bx, by, bz]`` (LU/TU^2) that the dynamics add. The time update runs the shared
-variational RK4 substep (``substeps`` fixed steps per interval: the filter's own prediction model,
-not the truth's integrator); the covariance follows the discrete model with white acceleration of
-power spectral density ``accel_psd`` per axis (LU^2/TU^3), held constant over each substep, so the
-process noise over an interval does not depend on the substeps (see :mod:`lunar_gym.core.ekf`). The measurement update uses the Joseph form and returns the normalised
-innovation squared (NIS, 3 degrees of freedom).
+acceleration bias ``[bx, by, bz]`` (LU/TU^2) that the dynamics add. The time update runs RK4
+substeps (``substeps`` fixed steps per interval: the filter's own prediction model, not the truth's
+integrator) and the shared variational RK4 substep over every ``covariance_stride`` of them; the
+covariance follows the discrete model with white acceleration of power spectral density
+``accel_psd`` per axis (LU^2/TU^3), held constant over each covariance substep, so the process
+noise over an interval does not depend on the substeps (see :mod:`lunar_gym.core.ekf`). The
+measurement update uses the Joseph form and returns the normalised innovation squared (NIS, 3
+degrees of freedom).
 """
 
 from __future__ import annotations
@@ -314,14 +316,14 @@ class EKF:
         same ``system``.
     accel_psd : float
         Process noise: white acceleration of this power spectral density per axis, LU^2/TU^3, held
-        constant over each substep (variance accel_psd / h for a substep of h TU). Default the
+        constant over each covariance substep (variance accel_psd / H for one of H TU). Default the
         paper's, :data:`lunar_gym.perturbations.PAPER_WHITE_PSD` (8.22e-9 m^2/s^3). Match it to the
         truth's disturbance (:meth:`lunar_gym.perturbations.Disturbance.filter_psd`).
     estimate_bias : bool
         Add a constant acceleration bias (LU/TU^2) to the state (9 states) and to the model dynamics.
     bias_walk_psd : float
         Random walk of the bias: the power spectral density of its rate, LU^2/TU^5 per axis
-        (variance bias_walk_psd * h per substep; default 0: a constant).
+        (variance bias_walk_psd * H per covariance substep of H TU; default 0: a constant).
     p0 : float
         Initial variance of each of the 6 position/velocity states, nondimensional (LU^2, VU^2;
         default 1e-6, the paper's P0 = 1e-6 I6).
@@ -332,6 +334,14 @@ class EKF:
         Dormand-Prince pair to it over each interval instead of RK4 substeps, the covariance
         propagated over its accepted steps with the same noise per step (:mod:`lunar_gym.core.ekf`):
         accurate where RK4 would need hundreds of substeps (an NRHO's perilune), and cheaper there.
+    covariance_stride : int
+        RK4 substeps per covariance substep (>= 1; default 1, the covariance over every substep):
+        the transition matrix and the process noise are made over this many substeps at a time,
+        the last covariance substep of an interval shorter if the stride does not divide the
+        substeps. The state is the same whatever the stride; the covariance differs from the
+        stride-1 one by what :mod:`lunar_gym.core.ekf` measures, for a time update that costs
+        about a stride-th of the variational steps (the env runs 4, see ``filter_covariance_stride``
+        in its manual). 1 with a ``tolerance``.
 
     Raises
     ------
@@ -369,6 +379,7 @@ class EKF:
         p0: float = 1e-6,
         bias_sigma0: float = 1e-3,
         tolerance: float | None = None,
+        covariance_stride: int = 1,
     ) -> None:
         system = CR3BPSystem.earth_moon() if system is None else system
         if not isinstance(system, CR3BPSystem):
@@ -397,12 +408,19 @@ class EKF:
                     "substeps", substeps, "1 with a tolerance (the steps are the integrator's)"
                 )
         self.tolerance = None if tolerance is None else float(tolerance)
+        self.covariance_stride = check_integer(covariance_stride, "covariance_stride", 1)
+        if tolerance is not None and self.covariance_stride != 1:
+            raise ParameterError(
+                "covariance_stride", covariance_stride,
+                "1 with a tolerance (the covariance follows the integrator's steps)",
+            )  # fmt: skip
         self.n_states = 9 if self.estimate_bias else 6
         #: The kernels' parameters (one :data:`lunar_gym.core.ekf.PARAMS` record), what the
         #: environment's step kernel runs the filter with.
         self.params = kernels.parameters(
             system.mu, self.accel_psd, self.bias_walk_psd, measurements.range_sigma,
             measurements.los_sigma, measurements.observer_position, self.tolerance or 0.0,
+            self.covariance_stride,
         )  # fmt: skip
         self._no_z = np.zeros((1, 4))
         log.debug(
@@ -414,6 +432,7 @@ class EKF:
     def __repr__(self) -> str:
         return (
             f"EKF(dt={self.dt}, substeps={self.substeps}, tolerance={self.tolerance}, "
+            f"covariance_stride={self.covariance_stride}, "
             f"accel_psd={self.accel_psd}, "
             f"estimate_bias={self.estimate_bias}, bias_walk_psd={self.bias_walk_psd}, "
             f"p0={self.p0}, bias_sigma0={self.bias_sigma0}, measurements={self.measurements!r})"

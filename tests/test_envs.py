@@ -238,6 +238,11 @@ def test_nothing_non_finite_leaves_step_and_bad_input_is_rejected():
         ({"speed": 3}, "an env argument must be one of"),
         ({"filter_model": "euler"}, "filter_model"),
         ({"filter_model": "dopri", "filter_substeps": 20}, "filter_substeps.*None with"),
+        ({"filter_covariance_stride": 0}, "filter_covariance_stride"),
+        (
+            {"filter_model": "dopri", "filter_covariance_stride": 2},
+            "filter_covariance_stride.*None with",
+        ),  # fmt: skip
         ({"filter_tolerance": 1e-8}, "filter_tolerance.*None with filter_model='rk4'"),
         ({"filter_model": "dopri", "filter_tolerance": 1e-3}, "filter_tolerance"),
     ]
@@ -258,7 +263,8 @@ ADAPTIVE = {"filter_model": "dopri"}
 def test_env_filter_is_consistent_over_50_runs(env_id, kw):
     """Time-averaged NEES (6 dof) and NIS (3 dof) of the env's own EKF inside their 95% bands, on
     every family: the truth integrated to 1 m, the filter's own fixed-step RK4 model
-    (``filter_substeps``: 20, and 200 on NRHOs) and process noise from the disturbance's PSD.
+    (``filter_substeps``: 20, and 200 on NRHOs; the covariance over 4 of them at a time) and
+    process noise from the disturbance's PSD.
 
     After a burn-in of 10 intervals (the paper's P0 = 1e-6 I6, about 390 km, makes the first updates
     nonlinear); NEES is sampled every third interval (consecutive values are correlated: lag-1
@@ -275,6 +281,9 @@ def test_env_filter_is_consistent_over_50_runs(env_id, kw):
     5.9-6.1 on every family. With ``filter_model="dopri"`` (the truth's integrator as the
     filter's model) on the NRHOs: L1 6.68 / 5.35 / 5.99 / 6.29, L2 6.38 / 5.55 / 6.03 / 6.14;
     with its error control loosened to ``filter_tolerance=1e-7``, L2 6.04 on seeds 100-149.
+    These sets were measured with the covariance over every substep (``filter_covariance_stride``
+    1); with the default stride of 4, seeds 100-149 give L1 Lyapunov 5.89, L2 Lyapunov 5.81, L1
+    halo 6.01, L2 halo 5.97, L1 NRHO 5.98, L2 NRHO 6.03 (NIS 3.02-3.18).
     """
     from scipy.stats import chi2
 

@@ -166,11 +166,75 @@ def test_predict_without_noise_is_the_stm_sandwich(halo, bias):
     assert np.array_equal(Pp[0], Pp[0].T)
 
 
-def test_predicted_covariance_matches_monte_carlo(halo):
-    """2000 RK4 truths with held white acceleration: the predicted P whitens their spread."""
+@pytest.mark.parametrize("bias", [False, True])
+def test_covariance_stride_keeps_the_state_and_sandwiches_over_its_substeps(halo, bias):
+    """With a stride of 4 over 10 substeps (covariance substeps of 4, 4 and 2): the state is the
+    stride-1 filter's bit for bit, and P is the sandwich of the RK4 transition matrices (and
+    acceleration sensitivities) of one substep of 4 h, 4 h and 2 h from the states the fine
+    substeps reach, plus the noise held over each (variance q / H)."""
+    x0, period = halo
+    dt, n, k, q = period / 20, 10, 4, 3e-9
+    h = dt / n
+    ekf = EKF(dt, n, SYSTEM, accel_psd=q, estimate_bias=bias, covariance_stride=k)
+    rng = np.random.default_rng(5)
+    m = ekf.n_states
+    P = _spd(rng, m, 1e-8)
+    x = np.concatenate([x0, [4e-4, -7e-4, 2e-4]])[:m]
+    b = x[6:9] if bias else np.zeros(3)
+    xp, Pp = ekf.predict(x[None], P[None])
+    x1, _ = EKF(dt, n, SYSTEM, accel_psd=q, estimate_bias=bias).predict(x[None], P[None])
+    assert np.array_equal(xp, x1)
+    expected, done, xs = P.copy(), 0, x0.copy()
+    for span in (4, 4, 2):
+        _, phi, gam = dynamics.rk4_flow_stm(xs, span * h, 1, MU, accel=b[None],
+                                            accel_sensitivity=True)  # fmt: skip
+        F = np.eye(m)
+        F[:6, :6] = phi
+        if bias:
+            F[:6, 6:] = gam
+        Q = np.zeros((m, m))
+        Q[:6, :6] = q / (span * h) * gam @ gam.T
+        expected = F @ expected @ F.T + Q
+        done += span
+        xs = dynamics.rk4_flow(x0, done * h, done, MU, accel=np.tile(b, (done, 1)))
+    assert np.array_equal(xp[0, :6], xs)
+    assert np.allclose(Pp[0], expected, rtol=0, atol=1e-10 * np.abs(expected).max())
+
+
+def test_covariance_stride_differs_from_every_substep_by_under_one_percent(halo):
+    """The env's stride (4, 5 covariance substeps an interval of 20) against the covariance over
+    every substep, at the paper's noise, from 20 phases of the JPL L2 halo: the largest eigenvalue
+    of the whitened difference stays under 1% (measured 0.46% at most)."""
+    from lunar_gym.envs.core import DEFAULT_COVARIANCE_STRIDE
+
+    x0, period = halo
+    dt = period / 20
+    xs = dynamics.rk4_flow_batch(np.tile(x0, (20, 1)), (np.arange(20) + 0.5) * dt, 400, MU)
+    P = np.tile(
+        np.diag(
+            [(1 / SYSTEM.length_unit_km) ** 2] * 3 + [(1e-5 / SYSTEM.velocity_unit_kms) ** 2] * 3
+        ),
+        (20, 1, 1),
+    )
+    fine = EKF(dt, 20, SYSTEM)
+    coarse = EKF(dt, 20, SYSTEM, covariance_stride=DEFAULT_COVARIANCE_STRIDE)
+    x1, P1 = fine.predict(xs, P)
+    x4, P4 = coarse.predict(xs, P)
+    assert np.array_equal(x1, x4)
+    Li = np.linalg.inv(np.linalg.cholesky(P1))
+    w = Li @ (P4 - P1) @ Li.transpose(0, 2, 1)
+    worst = np.abs(np.linalg.eigvalsh(w)).max()
+    assert 1e-5 < worst < 0.01
+
+
+@pytest.mark.parametrize("stride", [1, 5])
+def test_predicted_covariance_matches_monte_carlo(halo, stride):
+    """2000 RK4 truths with white acceleration held over each substep: the predicted P whitens
+    their spread, also with the covariance over substeps of 5 (the noise held over those)."""
     x0, _ = halo
     dt, n, sigma, m = 0.05, 10, 1e-3, 2000
-    ekf = EKF(dt, n, SYSTEM, accel_psd=sigma**2 * dt / n)  # sigma held over each substep
+    # sigma held over each substep
+    ekf = EKF(dt, n, SYSTEM, accel_psd=sigma**2 * dt / n, covariance_stride=stride)
     P0 = np.diag([1e-12] * 3 + [1e-13] * 3)
     xp, Pp = ekf.predict(x0[None], P0[None])
     rng = np.random.default_rng(4)
@@ -534,6 +598,11 @@ def test_measurement_model_rejects_bad_settings(kwargs, words):
         ({"substeps": 2.5}, ["substeps", "2.5"]),
         ({"tolerance": 1e-3}, ["tolerance", "<= 0.0001", "0.001"]),
         ({"tolerance": 1e-10}, ["substeps", "1 with a tolerance", "10"]),
+        ({"covariance_stride": 0}, ["covariance_stride", "integer >= 1", "0"]),
+        (
+            {"substeps": 1, "tolerance": 1e-10, "covariance_stride": 2},
+            ["covariance_stride", "1 with a tolerance"],
+        ),  # fmt: skip
         ({"estimate_bias": "yes"}, ["estimate_bias", "'yes'"]),
         ({"system": "earth-moon"}, ["system", "CR3BPSystem"]),
         ({"measurements": MeasurementModel()}, ["measurements.system", "equal to system"]),

@@ -1,13 +1,21 @@
 """The extended Kalman filter's kernels: time update, measurement update, iterated update.
 
 The state is ``[x, y, z, vx, vy, vz]`` (n = 6) or, with an acceleration bias (LU/TU^2) that the
-dynamics add, ``[..., bx, by, bz]`` (n = 9). The time update runs
-:func:`lunar_gym.core.rk4.variational_step` one substep of length h at a time: each substep's
-exact transition Phi_k and sensitivity G_k (6 x 3) to an acceleration held over it propagate the
-covariance of a model with white acceleration of power spectral density q = ``accel_psd`` per axis
-(LU^2/TU^3), realised as held over each substep (variance q / h), and a bias random walk of PSD
-w = ``bias_walk_psd`` (LU^2/TU^5, variance w h per substep), so that the filter's noise does not
-depend on its substeps. With a ``tolerance`` (> 0) the substeps are instead the accepted steps of
+dynamics add, ``[..., bx, by, bz]`` (n = 9). The time update runs the state through RK4 substeps
+of length h and the covariance through covariance substeps of ``covariance_stride`` state
+substeps each (the last one shorter when the stride does not divide the substeps): a covariance
+substep of length H runs :func:`lunar_gym.core.rk4.variational_step` over H from the state at its
+start, whose exact transition Phi_k and sensitivity G_k (6 x 3) to an acceleration held over it
+propagate the covariance of a model with white acceleration of power spectral density q =
+``accel_psd`` per axis (LU^2/TU^3), realised as held over each covariance substep (variance
+q / H), and a bias random walk of PSD w = ``bias_walk_psd`` (LU^2/TU^5, variance w H per
+substep), so that the filter's noise does not depend on its substeps. With a stride of 1 the two
+substeps coincide and the variational step advances the state too (its state is the RK4 step's to
+the bit, so the state does not depend on the stride). The covariance needs far fewer substeps than
+the state: the state's own error is what sets the substeps (an NRHO's perilune needs 200 per
+interval), while the transition matrix over a few of them is still exact to well below the
+covariance's own uncertainty (``benchmarks/navigation_speed.py --strides`` measures the
+difference). With a ``tolerance`` (> 0) the substeps are instead the accepted steps of
 the Dormand-Prince pair over the whole interval (:mod:`lunar_gym.core.dopri`, the truth's method,
 its error control on the state), each step's Phi_k and G_k from
 :func:`lunar_gym.core.dopri.variational_columns`, with the same noise per step::
@@ -40,7 +48,7 @@ from lunar_gym.core.measurement import (
     geometry,
     innovation,
 )
-from lunar_gym.core.rk4 import variational_step
+from lunar_gym.core.rk4 import rk4_step, variational_step
 
 __all__ = [
     "PARAMS",
@@ -65,8 +73,9 @@ __all__ = [
 
 #: The filter's constants: mass parameter, process-noise power spectral densities (white
 #: acceleration LU^2/TU^3 per axis; the bias's random walk LU^2/TU^5 per axis), measurement
-#: variances (range LU^2, line of sight rad^2 per tangent axis), the observer's position (LU) and
-#: the prediction's error-control tolerance (0: fixed RK4 substeps; see the module docstring).
+#: variances (range LU^2, line of sight rad^2 per tangent axis), the observer's position (LU),
+#: the prediction's error-control tolerance (0: fixed RK4 substeps; see the module docstring) and
+#: the RK4 substeps per covariance substep.
 PARAMS = np.dtype(
     [
         ("mu", np.float64),
@@ -76,6 +85,7 @@ PARAMS = np.dtype(
         ("los_var", np.float64),
         ("observer", np.float64, (3,)),
         ("tolerance", np.float64),
+        ("covariance_stride", np.int64),
     ]
 )
 
@@ -105,10 +115,14 @@ class Status(enum.IntEnum):
 
 
 def parameters(mu, accel_psd, bias_walk_psd, range_sigma, los_sigma, observer,
-               tolerance=0.0) -> np.ndarray:  # fmt: skip
+               tolerance=0.0, covariance_stride=1) -> np.ndarray:  # fmt: skip
     """A one-element :data:`PARAMS` array from the process noise's PSDs (LU^2/TU^3, LU^2/TU^5), the
-    measurement sigmas (LU, rad), the observer (LU) and the prediction's tolerance (0: RK4)."""
+    measurement sigmas (LU, rad), the observer (LU), the prediction's tolerance (0: RK4) and the
+    RK4 substeps per covariance substep (>= 1)."""
+    if int(covariance_stride) < 1:
+        raise ValueError(f"covariance_stride must be >= 1, got {covariance_stride!r}")
     p = np.zeros(1, dtype=PARAMS)
+    p["covariance_stride"] = covariance_stride
     p["mu"] = mu
     p["accel_psd"] = accel_psd
     p["bias_walk_psd"] = bias_walk_psd
@@ -205,7 +219,8 @@ def predict_adaptive(x, P, n, p, dt, phi, T):
 
 @numba.njit(cache=True, inline="always")
 def predict(x, P, n, p, h, nsub, phi, T):
-    """Time update over nsub substeps of length h (TU), x (n) and P (n x n) in place; with
+    """Time update over nsub substeps of length h (TU), x (n) and P (n x n) in place, the
+    covariance over substeps of ``p.covariance_stride`` of them (see the module docstring); with
     ``p.tolerance`` > 0 :func:`predict_adaptive` over nsub h instead. Returns False when the
     prediction failed.
 
@@ -215,17 +230,33 @@ def predict(x, P, n, p, h, nsub, phi, T):
     if p.tolerance > 0.0:
         return predict_adaptive(x, P, n, p, h * nsub, phi, T)
     mu = p.mu
-    q = p.accel_psd / h  # white noise of PSD accel_psd held over a substep of h
-    walk2 = p.bias_walk_psd * h
     ex = ey = ez = 0.0
     if n == 9:
         ex, ey, ez = x[6], x[7], x[8]
-    for _ in range(nsub):
-        variational_step(x, h, mu, ex, ey, ez, phi)
+    stride = p.covariance_stride
+    y = x[:6].copy()  # the covariance substep's own start (its state output unused)
+    done = 0
+    while done < nsub:
+        k = min(stride, nsub - done)
+        hc = k * h
+        q = p.accel_psd / hc  # white noise of PSD accel_psd held over the covariance substep
+        walk2 = p.bias_walk_psd * hc
+        if k == 1:  # the variational step advances the state (the same bits as rk4_step's)
+            variational_step(x, h, mu, ex, ey, ez, phi)
+        else:
+            for i in range(6):
+                y[i] = x[i]
+            variational_step(y, hc, mu, ex, ey, ez, phi)
+            x0, x1, x2, x3, x4, x5 = x[0], x[1], x[2], x[3], x[4], x[5]
+            for _ in range(k):
+                new, _stages = rk4_step(x0, x1, x2, x3, x4, x5, h, mu, ex, ey, ez, None, 0.0)
+                x0, x1, x2, x3, x4, x5 = new
+            x[0], x[1], x[2], x[3], x[4], x[5] = x0, x1, x2, x3, x4, x5
         if n == 6:
             propagate_covariance(P, 6, phi, T, q, walk2)
         else:
             propagate_covariance(P, 9, phi, T, q, walk2)
+        done += k
     return True
 
 

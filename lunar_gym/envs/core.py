@@ -11,7 +11,8 @@ One step (one control interval Ts = T0 / impulses_per_rev, T0 the period of the 
 1. the impulse dV = action * dv_max changes the true velocity and the estimate's;
 2. the truth is propagated over Ts with the disturbance by the Dormand-Prince 5(4) pair to
    ``truth_tolerance`` (:mod:`lunar_gym.core.dopri`), stopping at the disturbance's hold slots;
-3. the EKF predicts over Ts with its own model (``filter_substeps`` fixed RK4 substeps, or with
+3. the EKF predicts over Ts with its own model (``filter_substeps`` fixed RK4 substeps, the
+   covariance over ``filter_covariance_stride`` of them at a time, or with
    ``filter_model="dopri"`` the truth's integrator without the disturbance), measures
    (range and line of sight) and updates;
 4. the family model projects the true state (reward, termination) and the estimate (observation).
@@ -84,6 +85,16 @@ _TERMINATION_LABELS = np.array([t.label for t in Termination], dtype=object)
 #: right after that passage is 209 (L1) / 6.4-7.2 / 6.25-6.31, so 200 (from the perilunes the env
 #: starts at by default, 3,550 km and up, 50 would do: the env's NEES is unchanged).
 DEFAULT_FILTER_SUBSTEPS = {"lyapunov": 20, "halo": 20, "nrho": 200}
+#: The filter's RK4 substeps per covariance substep (``filter_covariance_stride=None``): its
+#: transition matrix and process noise over 4 substeps at a time (5 covariance substeps per interval
+#: on Lyapunov and halo families, 50 on NRHOs); the state is the same whatever the stride. Against
+#: the covariance over every substep, whitened (the largest eigenvalue of L^-1 (P_4 - P_1) L^-T,
+#: P_1 = L L^T) after one interval from the estimates of uncontrolled env runs (6 x 40 intervals):
+#: at most 0.46% on the L2 halo (median 0.40%), 1.3% on the L1 Lyapunov orbits (0.43%), 0.034% on
+#: the L2 NRHO (0.002%), against the 95% band of a 50-run NEES mean, +-8%; the time update 1.95x
+#: (halo), 1.99x (L1 Lyapunov) and 2.38x (NRHO) faster
+#: (``python benchmarks/navigation_speed.py --strides``).
+DEFAULT_COVARIANCE_STRIDE = 4
 #: The filter's prediction models (``filter_model``): ``"rk4"`` (the default), fixed RK4 substeps
 #: (``filter_substeps``); ``"dopri"``, the truth's Dormand-Prince pair at ``truth_tolerance`` over
 #: the interval, the covariance propagated over its accepted steps (:mod:`lunar_gym.core.ekf`).
@@ -130,6 +141,7 @@ class EnvConfig:
     impulses_per_rev: int = 20
     truth_tolerance: float = dopri.DEFAULT_TOLERANCE
     filter_substeps: int | None = None
+    filter_covariance_stride: int | None = None
     filter_model: str = "rk4"
     filter_tolerance: float | None = None
     od_intervals: int | None = None
@@ -185,6 +197,13 @@ class EnvConfig:
                 raise ParameterError(
                     "filter_substeps", self.filter_substeps, "None with filter_model='dopri'",
                     "the steps are the integrator's",
+                )  # fmt: skip
+        if self.filter_covariance_stride is not None:
+            check_integer(self.filter_covariance_stride, "filter_covariance_stride", 1)
+            if self.filter_model == "dopri":
+                raise ParameterError(
+                    "filter_covariance_stride", self.filter_covariance_stride,
+                    "None with filter_model='dopri'", "the covariance follows the integrator's steps",
                 )  # fmt: skip
         check_integer(self.od_intervals, "od_intervals", 0)
         check_number(self.dv_max_mps, "dv_max_mps", 0, lo_open=True)
@@ -377,6 +396,12 @@ class Simulator:
             else DEFAULT_FILTER_SUBSTEPS[m.kind] if config.filter_substeps is None
             else config.filter_substeps
         )  # fmt: skip
+        #: The filter's RK4 substeps per covariance substep (1 with ``filter_model="dopri"``).
+        self.filter_covariance_stride = (
+            1 if adaptive
+            else DEFAULT_COVARIANCE_STRIDE if config.filter_covariance_stride is None
+            else config.filter_covariance_stride
+        )  # fmt: skip
         #: The filter's process noise, LU^2/TU^3 per axis: the disturbance's PSD (the coherent
         #: components' equivalent over the nominal interval), never quite zero.
         self.accel_psd = max(
@@ -388,6 +413,7 @@ class Simulator:
             None, self.filter_substeps, s, self.measurements, accel_psd=self.accel_psd,
             estimate_bias=config.estimate_bias,
             tolerance=(config.filter_tolerance or config.truth_tolerance) if adaptive else None,
+            covariance_stride=self.filter_covariance_stride,
         )  # fmt: skip
         lo, hi = m.chi_range
         if config.start_chi_km is None:

@@ -134,6 +134,15 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
       perilunes and is overconfident there.
       This argument and ``truth_tolerance`` replace ``substeps`` (in lunar_gym 0.1 the RK4
       substeps of the truth and the filter alike, 50; passing it raises an error saying so).
+    * ``filter_covariance_stride`` (None: 4): the filter's RK4 substeps per covariance substep.
+      The state runs every substep; its transition matrix and process noise are made over this
+      many at a time (5 covariance substeps per interval off the NRHOs, 50 on them), the state
+      being the same whatever the stride. The covariance differs from the one over every
+      substep by at most 0.46% on the L2 halo and 1.3% on the L1 Lyapunov orbits (the largest
+      eigenvalue of the whitened difference, :data:`lunar_gym.envs.core.DEFAULT_COVARIANCE_STRIDE`),
+      for a time update about 2x faster (2.4x on the NRHOs). 1, the covariance over every
+      substep, was the model until issue 13 and gives its results bit for bit. None with
+      ``filter_model="dopri"``.
     * ``filter_model`` (``"rk4"``): the filter's prediction model. ``"rk4"``, the fixed substeps
       above; ``"dopri"``, the truth's Dormand-Prince pair at ``truth_tolerance`` (without the
       disturbance, which the filter does not know), the covariance propagated over each accepted

@@ -18,7 +18,11 @@ package's version): a rerun into an ``OUT`` holding another campaign's runs fail
 differs, rather than mixing them (a changed registry default counts; a controller's own default
 changed within one version does not show, so start a new ``OUT`` after changing code).
 ``OUT/summary.json`` is written at the end. Results depend on the seed only: the same campaign on
-a process pool, on Dask or serially gives the same rows (but for the timings).
+a process pool, on Dask or serially gives the same rows (but for the timings). A campaign run in
+this process or on its own process pool freezes the garbage collector's objects once the env and
+the policy are made (``gc.freeze``; in this process until the campaign ends), so that the
+collector's full passes, which would otherwise traverse them, do not land in the solve times
+(Dask's workers are the cluster's, and left as they are).
 
 Convergence time (:func:`convergence_days`): when the spacecraft has reached the family, the first
 time from which its distance stays below ``converge_km`` for at least one revolution, as the paper's
@@ -29,6 +33,7 @@ they start: inside 80% of the tube radius, or beyond, where the first decision m
 from __future__ import annotations
 
 import csv
+import gc
 import json
 import logging
 import math
@@ -115,6 +120,18 @@ def convergence_days(r: Rollout, threshold_km: float, hold_revolutions: float = 
 
 
 _CACHE: dict = {}  # per process: (env, policy) by campaign key
+# Whether run_one freezes the collector's objects once it has made its env and policy (in the
+# campaign's own worker processes). The objects made by then (the env, the policy, the modules:
+# about 140,000) live as long as the process; frozen, they are out of the collector's full
+# passes, which then cost what the runs made since instead of tens of ms inside a timed solve
+# (measured: one solve of 60-87 ms at the 244th run of every 500-run campaign, the collector's
+# first full pass there, against at most 5-32 ms for every other run).
+_FREEZE = [False]
+
+
+def _campaign_worker() -> None:
+    """The initializer of a campaign's process pool (its processes are the campaign's own)."""
+    _FREEZE[0] = True
 
 
 def run_one(seed: int, config: CampaignConfig) -> dict:
@@ -127,6 +144,8 @@ def run_one(seed: int, config: CampaignConfig) -> dict:
     if key not in _CACHE:
         env = gym.make(config.env_id, **config.env_kwargs)
         _CACHE[key] = (env, config.policy_factory(env))
+        if _FREEZE[0]:
+            gc.freeze()
     env, policy = _CACHE[key]
     r = rollout(env, policy, seed=int(seed))
     row = {"seed": int(seed), **{k: r.summary[k] for k in RUN_COLUMNS if k in r.summary}}
@@ -309,13 +328,20 @@ def _execute(config, seeds, workers, scheduler):
         for fut in dask_completed(futures):
             yield fut.result()
         return
-    if workers == 1:
-        for s in seeds:
-            yield run_one(s, config)
+    if workers == 1:  # in this process: frozen for the campaign only (see _FREEZE)
+        try:
+            for k, s in enumerate(seeds):
+                row = run_one(s, config)
+                if k == 0:
+                    gc.freeze()
+                yield row
+        finally:
+            gc.unfreeze()
         return
     import multiprocessing as mp
 
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             initializer=_campaign_worker) as pool:  # fmt: skip
         futures = [pool.submit(run_one, s, config) for s in seeds]
         for fut in as_completed(futures):
             yield fut.result()

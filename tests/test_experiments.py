@@ -57,6 +57,27 @@ def test_campaign_files_and_summary(serial):
     assert summary["runs"] == 4 and summary["success_rate"] == 1.0
 
 
+def test_a_serial_campaign_freezes_the_collector_while_it_runs(serial, tmp_path, monkeypatch):
+    """After its first run (the env and the policy made) until it ends, so that the collector's
+    full passes do not traverse them inside timed solves; the process is left as it was."""
+    import gc
+
+    from lunar_gym import experiments
+
+    seen = []
+    real = experiments.run_one
+
+    def spy(seed, config):
+        seen.append(gc.get_freeze_count())
+        return real(seed, config)
+
+    monkeypatch.setattr(experiments, "run_one", spy)
+    gc.unfreeze()
+    run_campaign(CONFIG, 3, tmp_path, workers=1, progress=False)
+    assert seen[0] == 0 and seen[1] > 1000 and seen[2] > 1000
+    assert gc.get_freeze_count() == 0
+
+
 def test_process_pool_and_dask_give_the_serial_results(serial, tmp_path):
     out, _ = serial
     want = _untimed(read_runs(out / "runs.csv"))

@@ -691,7 +691,7 @@ class Simulator:
 
         With a disturbance whose components draw nothing at the start, every episode has the same
         disturbance record (made once, for every row) and the kernel makes the draws from each
-        row's generator (:func:`lunar_gym.envs.kernels._draw_start`, numpy's bits); otherwise
+        row's generator (``lunar_gym.envs.kernels._draw_start``, numpy's bits); otherwise
         they are made here, the disturbance's own draws between the dispersion and the estimate
         error.
         """

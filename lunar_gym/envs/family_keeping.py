@@ -139,9 +139,9 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
       many at a time (5 covariance substeps per interval off the NRHOs, 50 on them), the state
       being the same whatever the stride. The covariance differs from the one over every
       substep by at most 0.46% on the L2 halo and 1.3% on the L1 Lyapunov orbits (the largest
-      eigenvalue of the whitened difference, :data:`lunar_gym.envs.core.DEFAULT_COVARIANCE_STRIDE`),
+      eigenvalue of the whitened difference, ``lunar_gym.envs.core.DEFAULT_COVARIANCE_STRIDE``),
       for a time update about 2x faster (2.4x on the NRHOs). 1, the covariance over every
-      substep, was the model until issue 13 and gives its results bit for bit. None with
+      substep, was the model before this argument and gives its results bit for bit. None with
       ``filter_model="dopri"``.
     * ``filter_model`` (``"rk4"``): the filter's prediction model. ``"rk4"``, the fixed substeps
       above; ``"dopri"``, the truth's Dormand-Prince pair at ``truth_tolerance`` (without the

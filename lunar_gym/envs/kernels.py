@@ -498,7 +498,7 @@ def step_reset_rows(tasks, n_step, draws, n_normals, coast, actions, S, C, Sf, o
                     period, obs_map) -> int:  # fmt: skip
     """Step the rows ``tasks[:n_step]`` (as :func:`step_rows`) and start episodes in the rows
     ``tasks[n_step:]`` from their ``draws`` (records of ``RESET_DRAWS``, in that order; with
-    ``n_normals`` >= 0 their random numbers are drawn here, see :func:`_draw_start`), each new
+    ``n_normals`` >= 0 their random numbers are drawn here, see ``_draw_start``), each new
     episode coasting ``coast`` intervals with no impulse, all in one parallel call; then score
     and observe every row. Returns the first new episode's row whose filter update failed, or -1
     (the states of the new episodes are then unspecified).

@@ -4,6 +4,10 @@
 #   docs/figures/make.sh families|fuel|montecarlo|sweeps|compare|nav|chi|presets|tradeoff|training|ship|learned|xac|gateway|gateway_srp_error|gateway_tradeoff|bicircular|bicircular_tradeoff|filter_model
 # The NMPC's default solver is RTI since issue 13; the stages whose data were made with the full
 # Gauss-Newton solve before that (sweeps, compare, nav, tradeoff, training, learned) name it.
+# The env's filter propagates its covariance over 4 RK4 substeps at a time since issue 13
+# (filter_covariance_stride, the state unchanged); the stages whose data were made with the
+# covariance over every substep before that (all but fuel, montecarlo, presets and chi; the
+# Gateway and bicircular stages have no filter) pass ${OLD_FILTER[@]}, which gives those bits.
 # The training stage writes its runs under runs/ (minutes of wall clock each, see the README); ship
 # copies the chosen runs' networks into controllers/policies/ (see its manifest.json).
 set -euo pipefail
@@ -11,6 +15,7 @@ F=docs/figures
 R=${RUNS:-runs}
 stage=${1:-all}
 want() { [[ $stage == all || $stage == "$1" ]]; }
+OLD_FILTER=(--env-arg filter_covariance_stride=1)
 # tradeoff_pair ENV NAME R...: dV against distance on ENV, x-axis-crossing control and the baseline
 # NMPC at each weight R, 10 seeds of a year, with the scenario's OD errors (NAME) and with the
 # estimate exact (NAME_exact), the two in parallel; their data and plots into docs/figures
@@ -69,24 +74,24 @@ if want montecarlo; then
 fi
 if want sweeps; then
   for e in L1Lyapunov L2Lyapunov L1Halo L2Halo L1NRHO L2NRHO; do
-    lunar-gym sweep --env "lunar_gym/$e-v0" --np 2..10 --nc 1..5 --revs 10 --solver gauss_newton --out "$R/sweep_$e"
+    lunar-gym sweep "${OLD_FILTER[@]}" --env "lunar_gym/$e-v0" --np 2..10 --nc 1..5 --revs 10 --solver gauss_newton --out "$R/sweep_$e"
     cp "$R/sweep_$e/sweep.csv" "$F/sweep_$e.csv"
     cp "$R/sweep_$e/sweep.png" "$F/sweep_$e.png"
   done
 fi
 if want compare; then
   for d in paper paper_biased; do
-    lunar-gym compare --env lunar_gym/L2Halo-v0 --revs 100 --disturbance $d --solver gauss_newton --out "$R/compare_L2Halo_$d"
-    lunar-gym compare --env lunar_gym/L2NRHO-v0 --revs 20 --disturbance $d --solver gauss_newton --out "$R/compare_L2NRHO_$d"
+    lunar-gym compare "${OLD_FILTER[@]}" --env lunar_gym/L2Halo-v0 --revs 100 --disturbance $d --solver gauss_newton --out "$R/compare_L2Halo_$d"
+    lunar-gym compare "${OLD_FILTER[@]}" --env lunar_gym/L2NRHO-v0 --revs 20 --disturbance $d --solver gauss_newton --out "$R/compare_L2NRHO_$d"
   done
-  lunar-gym compare --env lunar_gym/L2Lyapunov-v0 --revs 10 --solver gauss_newton --out "$R/compare_L2Lyapunov_paper"
+  lunar-gym compare "${OLD_FILTER[@]}" --env lunar_gym/L2Lyapunov-v0 --revs 10 --solver gauss_newton --out "$R/compare_L2Lyapunov_paper"
   for c in L2Halo_paper L2Halo_paper_biased L2NRHO_paper L2NRHO_paper_biased L2Lyapunov_paper; do
     cp "$R/compare_$c/compare.csv" "$F/compare_$c.csv"
     cp "$R/compare_$c/compare.png" "$F/compare_$c.png"
   done
 fi
 if want nav; then
-  lunar-gym nav --env lunar_gym/L2Halo-v0 --revs 10 --solver gauss_newton --out "$R/nav"
+  lunar-gym nav "${OLD_FILTER[@]}" --env lunar_gym/L2Halo-v0 --revs 10 --solver gauss_newton --out "$R/nav"
   cp "$R/nav/nav.png" "$F/nav_L2Halo.png"
   cp "$R/nav/nav.json" "$F/nav_L2Halo.json"
 fi
@@ -98,7 +103,7 @@ if want presets; then
   python benchmarks/presets.py --json "$F/presets.json" | tee "$F/presets.txt"
 fi
 if want tradeoff; then
-  lunar-gym tradeoff --env lunar_gym/L2Halo-v0 --episodes 10 --seed 1000 \
+  lunar-gym tradeoff "${OLD_FILTER[@]}" --env lunar_gym/L2Halo-v0 --episodes 10 --seed 1000 \
     --strategies fixed_chi,variable_chi,fixed_orbit,reference_trajectory --solver gauss_newton --out "$R/strategies_L2Halo"
   cp "$R/strategies_L2Halo/tradeoff.json" "$F/strategies_L2Halo.json"
   cp "$R/strategies_L2Halo/tradeoff.png" "$F/strategies_L2Halo.png"
@@ -106,12 +111,12 @@ fi
 if want xac; then
   # x-axis-crossing control against the NMPC's R curve on the same held-out seeds, L2 NRHO, SRP
   # with eclipses (5.9e-8 m/s^2, against the paper white noise's 2.7e-6 m/s^2 per axis)
-  lunar-gym tradeoff --env lunar_gym/L2NRHO-v0 --episodes 20 --seed 1000 --disturbance srp \
+  lunar-gym tradeoff "${OLD_FILTER[@]}" --env lunar_gym/L2NRHO-v0 --episodes 20 --seed 1000 --disturbance srp \
     --r 0.01,0.1,1,10,100 --policy xac --out "$R/xac_L2NRHO_srp"
   cp "$R/xac_L2NRHO_srp/tradeoff.json" "$F/xac_L2NRHO_srp.json"
   cp "$R/xac_L2NRHO_srp/tradeoff.png" "$F/xac_L2NRHO_srp.png"
   # its horizon: revolutions of crossings targeted
-  lunar-gym evaluate --env lunar_gym/L2NRHO-v0 --episodes 20 --seed 1000 --disturbance srp \
+  lunar-gym evaluate "${OLD_FILTER[@]}" --env lunar_gym/L2NRHO-v0 --episodes 20 --seed 1000 --disturbance srp \
     --policy xac,revs_ahead=1 --policy xac,revs_ahead=2 --policy xac,revs_ahead=3 \
     --policy xac,revs_ahead=4 --policy xac,revs_ahead=6 --policy xac,revs_ahead=8 \
     --json "$F/xac_revs_L2NRHO_srp.json"
@@ -121,21 +126,21 @@ if want training; then
   # two, TD3 on one; PPO on the NRHO and the Lyapunov orbit (15 minutes); residual PPO on the NMPC
   # with R = 1 (10 minutes per env); the distilled NMPC. Two trainings ran at a time (2 cores).
   for s in 0 1 2; do
-    lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s --out "$R/ppo_L2Halo_s$s"
+    lunar-gym train "${OLD_FILTER[@]}" --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s --out "$R/ppo_L2Halo_s$s"
   done
   for s in 0 1; do
-    lunar-gym train --algo sac --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s --out "$R/sac_L2Halo_s$s"
+    lunar-gym train "${OLD_FILTER[@]}" --algo sac --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s --out "$R/sac_L2Halo_s$s"
   done
-  lunar-gym train --algo td3 --env lunar_gym/L2Halo-v0 --minutes 10 --seed 0 --out "$R/td3_L2Halo_s0"
+  lunar-gym train "${OLD_FILTER[@]}" --algo td3 --env lunar_gym/L2Halo-v0 --minutes 10 --seed 0 --out "$R/td3_L2Halo_s0"
   for e in L2NRHO L1Lyapunov; do
-    lunar-gym train --algo ppo --env "lunar_gym/$e-v0" --minutes 15 --seed 0 --out "$R/ppo_${e}_s0"
+    lunar-gym train "${OLD_FILTER[@]}" --algo ppo --env "lunar_gym/$e-v0" --minutes 15 --seed 0 --out "$R/ppo_${e}_s0"
   done
   for e in L2Halo L2NRHO L1Lyapunov; do
-    lunar-gym train --algo ppo --env "lunar_gym/$e-v0" --minutes 10 --seed 0 \
+    lunar-gym train "${OLD_FILTER[@]}" --algo ppo --env "lunar_gym/$e-v0" --minutes 10 --seed 0 \
       --residual nmpc:fixed_chi,r=1,solver=gauss_newton --env-arg distance_scale_km=20 --env-arg dv_scale_mps=0.1 \
       --out "$R/res_${e}_s0"
   done
-  lunar-gym distill --env lunar_gym/L2Halo-v0 --solver gauss_newton --out "$R/distill_L2Halo"
+  lunar-gym distill "${OLD_FILTER[@]}" --env lunar_gym/L2Halo-v0 --solver gauss_newton --out "$R/distill_L2Halo"
 fi
 if want ship; then
   # the shipped policies: the from-scratch run and the residual run chosen per env (the README's
@@ -172,9 +177,9 @@ if want learned; then
     extra=()
     [[ $e == L2Halo ]] && extra=(--policy "$R/distill_L2Halo/distilled.npz" \
       --policy "$R/sac_L2Halo_s0/best.npz" --policy "$R/td3_L2Halo_s0/best.npz")
-    lunar-gym evaluate --env "lunar_gym/$e-v0" --episodes 20 --seed 1000 --solver gauss_newton --policy nmpc:fixed_chi \
+    lunar-gym evaluate "${OLD_FILTER[@]}" --env "lunar_gym/$e-v0" --episodes 20 --seed 1000 --solver gauss_newton --policy nmpc:fixed_chi \
       --policy pretrained --policy pretrained:residual "${extra[@]}" --json "$F/evaluate_$e.json"
-    lunar-gym tradeoff --env "lunar_gym/$e-v0" --episodes 20 --seed 1000 --solver gauss_newton --r 0.01,0.03,0.1,0.3,1,3 \
+    lunar-gym tradeoff "${OLD_FILTER[@]}" --env "lunar_gym/$e-v0" --episodes 20 --seed 1000 --solver gauss_newton --r 0.01,0.03,0.1,0.3,1,3 \
       --policy pretrained --policy pretrained:residual "${extra[@]}" --out "$R/tradeoff_$e"
     cp "$R/tradeoff_$e/tradeoff.json" "$F/tradeoff_$e.json"
     cp "$R/tradeoff_$e/tradeoff.png" "$F/tradeoff_$e.png"
@@ -235,7 +240,7 @@ if want filter_model; then
   # the NMPC with the EKF on the L2 NRHO, the filter's RK4 model (200 substeps) against the
   # adaptive one (filter_model=dopri), the same 20 seeds
   for m in rk4 dopri; do
-    lunar-gym montecarlo --env lunar_gym/L2NRHO-v0 --runs 20 --revs 10 --seed 0 --workers 1 \
+    lunar-gym montecarlo "${OLD_FILTER[@]}" --env lunar_gym/L2NRHO-v0 --runs 20 --revs 10 --seed 0 --workers 1 \
       --env-arg filter_model=$m --out "$R/filter_model_L2NRHO_$m" &
   done
   wait

@@ -328,7 +328,9 @@ def _execute(config, seeds, workers, scheduler):
         for fut in dask_completed(futures):
             yield fut.result()
         return
-    if workers == 1:  # in this process: frozen for the campaign only (see _FREEZE)
+    if workers == 1:  # in this process: frozen for the campaign only (see _FREEZE), unless the
+        # caller had frozen objects of its own (then what the campaign froze stays frozen too)
+        frozen_before = gc.get_freeze_count() > 0
         try:
             for k, s in enumerate(seeds):
                 row = run_one(s, config)
@@ -336,7 +338,8 @@ def _execute(config, seeds, workers, scheduler):
                     gc.freeze()
                 yield row
         finally:
-            gc.unfreeze()
+            if not frozen_before:
+                gc.unfreeze()
         return
     import multiprocessing as mp
 

@@ -204,7 +204,8 @@ def test_covariance_stride_keeps_the_state_and_sandwiches_over_its_substeps(halo
 def test_covariance_stride_differs_from_every_substep_by_under_one_percent(halo):
     """The env's stride (4, 5 covariance substeps an interval of 20) against the covariance over
     every substep, at the paper's noise, from 20 phases of the JPL L2 halo: the largest eigenvalue
-    of the whitened difference stays under 1% (measured 0.46% at most)."""
+    of the whitened difference stays under 1% (measured 0.54% at most; 0.46% from the estimates of
+    env runs, benchmarks/navigation_speed.py --strides)."""
     from lunar_gym.envs.core import DEFAULT_COVARIANCE_STRIDE
 
     x0, period = halo

@@ -191,20 +191,15 @@ class EnvConfig:
                     "filter_tolerance", self.filter_tolerance, "None with filter_model='rk4'",
                     "it is the adaptive model's error control",
                 )  # fmt: skip
-        if self.filter_substeps is not None:
-            check_integer(self.filter_substeps, "filter_substeps", 1)
-            if self.filter_model == "dopri":
-                raise ParameterError(
-                    "filter_substeps", self.filter_substeps, "None with filter_model='dopri'",
-                    "the steps are the integrator's",
-                )  # fmt: skip
-        if self.filter_covariance_stride is not None:
-            check_integer(self.filter_covariance_stride, "filter_covariance_stride", 1)
-            if self.filter_model == "dopri":
-                raise ParameterError(
-                    "filter_covariance_stride", self.filter_covariance_stride,
-                    "None with filter_model='dopri'", "the covariance follows the integrator's steps",
-                )  # fmt: skip
+        # the RK4 model's settings (None with the adaptive model, whose steps are its own)
+        for name, why in (("filter_substeps", "the steps are the integrator's"),
+                          ("filter_covariance_stride",
+                           "the covariance follows the integrator's steps")):  # fmt: skip
+            value = getattr(self, name)
+            if value is not None:
+                check_integer(value, name, 1)
+                if self.filter_model == "dopri":
+                    raise ParameterError(name, value, "None with filter_model='dopri'", why)
         check_integer(self.od_intervals, "od_intervals", 0)
         check_number(self.dv_max_mps, "dv_max_mps", 0, lo_open=True)
         check_choice(self.observation, "observation", ("estimate", "truth"))
@@ -389,19 +384,16 @@ class Simulator:
         if config.estimate_bias:  # the bias is a filter state: not process noise
             comps = tuple(c for c in comps if not isinstance(c, BiasAcceleration))
         adaptive = config.filter_model == "dopri"
+
+        def rk4_setting(value, default):  # 1 with the adaptive model, the default if None
+            return 1 if adaptive else default if value is None else value
+
         #: The filter's fixed RK4 substeps per interval (its own prediction model; 1 with
         #: ``filter_model="dopri"``, whose steps are the integrator's).
-        self.filter_substeps = (
-            1 if adaptive
-            else DEFAULT_FILTER_SUBSTEPS[m.kind] if config.filter_substeps is None
-            else config.filter_substeps
-        )  # fmt: skip
+        self.filter_substeps = rk4_setting(config.filter_substeps, DEFAULT_FILTER_SUBSTEPS[m.kind])
         #: The filter's RK4 substeps per covariance substep (1 with ``filter_model="dopri"``).
-        self.filter_covariance_stride = (
-            1 if adaptive
-            else DEFAULT_COVARIANCE_STRIDE if config.filter_covariance_stride is None
-            else config.filter_covariance_stride
-        )  # fmt: skip
+        self.filter_covariance_stride = rk4_setting(config.filter_covariance_stride,
+                                                    DEFAULT_COVARIANCE_STRIDE)  # fmt: skip
         #: The filter's process noise, LU^2/TU^3 per axis: the disturbance's PSD (the coherent
         #: components' equivalent over the nominal interval), never quite zero.
         self.accel_psd = max(

@@ -12,8 +12,9 @@ with a baseline reference (``params.baseline``) both projections are the baselin
 (:func:`lunar_gym.core.trajectory.nearest`) and the intervals follow the decision schedule;
 ``world`` = (the ephemeris table, the baseline's table, the schedule), empty arrays in the
 CR3BP. Each row runs the same
-per-row function whatever the batch's size (large batches are split between threads, see
-``_in_parallel``), so results do not depend on the batch.
+per-row function (``_step_row``) whatever the batch's size and whichever thread runs it
+(the threads of a large batch claim its rows one at a time, see ``_in_parallel``), so results
+do not depend on the batch.
 
 The arrays, named in :mod:`lunar_gym.envs.spec`: ``S`` the episode states (records of
 :func:`~lunar_gym.envs.spec.episode_dtype`) and ``Sf`` the same memory read as a float array (the
@@ -32,6 +33,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from lunar_gym.core import disturbance as dist
 from lunar_gym.core import dopri, ekf, family, linalg, maneuver, measurement, nbody, trajectory
@@ -60,24 +63,34 @@ Workspace = namedtuple("Workspace", "x xe Pe xo Po z e L y family acc sun x_new 
 
 @numba.njit(cache=True)
 def _workspace(model, n_est, nhold):
-    return Workspace(
-        np.empty(6),  # a state to project
-        np.empty(n_est),  # the filter's input and output
-        np.empty((n_est, n_est)),
-        np.empty(n_est),
-        np.empty((n_est, n_est)),
-        np.empty(4),  # a measurement
-        np.empty(6),  # the estimation error, the NEES's Cholesky factor and scratch
-        np.empty((6, 6)),
-        np.empty(6),
-        family.make_scratch(model),  # the family model's
-        np.empty((nhold, 3)),  # the accelerations held over an interval's slots
-        np.empty(SUN_SIZE),  # the Sun's parameters
-        np.empty(6),  # the propagated truth
-        np.empty(3),  # the impulse commanded
-        np.empty(3),  # the impulse delivered
-        np.empty(6),  # the orbit-determination error's normals
-    )
+    """One thread's scratch: views of one allocation (a kernel call makes one per thread, so
+    the single env's step pays one allocation instead of 15) and the family model's scratch."""
+    n2 = n_est * n_est
+    buf = np.empty(2 * n_est + 2 * n2 + 3 * nhold + SUN_SIZE + 76)
+    x = buf[0:6]  # a state to project
+    xe = buf[6 : 6 + n_est]  # the filter's input and output
+    o = 6 + n_est
+    Pe = buf[o : o + n2].reshape((n_est, n_est))
+    o += n2
+    xo = buf[o : o + n_est]
+    o += n_est
+    Po = buf[o : o + n2].reshape((n_est, n_est))
+    o += n2
+    z = buf[o : o + 4]  # a measurement
+    e = buf[o + 4 : o + 10]  # the estimation error, the NEES's Cholesky factor and scratch
+    L = buf[o + 10 : o + 46].reshape((6, 6))
+    y = buf[o + 46 : o + 52]
+    o += 52
+    acc = buf[o : o + 3 * nhold].reshape((nhold, 3))  # the accelerations held over the slots
+    o += 3 * nhold
+    sun = buf[o : o + SUN_SIZE]  # the Sun's parameters
+    o += SUN_SIZE
+    x_new = buf[o : o + 6]  # the propagated truth
+    dv = buf[o + 6 : o + 9]  # the impulse commanded
+    dv_out = buf[o + 9 : o + 12]  # the impulse delivered
+    od = buf[o + 12 : o + 18]  # the orbit-determination error's normals
+    return Workspace(x, xe, Pe, xo, Po, z, e, L, y, family.make_scratch(model), acc, sun, x_new,
+                     dv, dv_out, od)  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
@@ -188,10 +201,10 @@ def _filter(row, noise, od, mode, h, nsub, ekf_p, p, model, world, ws):
     return True
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _step_block(r0, r1, rows, actions, S, C, gens, normals, noise, disturbance, ekf_params, params,
-                model, world):  # fmt: skip
-    """Rows r0 <= r < r1 of ``rows``: impulse, truth, projection, measurement and filter, projection.
+@numba.njit(cache=True, error_model="numpy")
+def _step_row(r, rows, actions, S, C, gens, normals, noise, disturbance, ekf_p, p, model,
+              world, ws):  # fmt: skip
+    """Position r of ``rows``: impulse, truth, projection, measurement and filter, projection.
 
     A row whose truth cannot be propagated (it reached a primary) keeps its pre-step state and is
     marked diverged; so is a row whose filter call fails. The truth is projected in every case, so
@@ -207,111 +220,177 @@ def _step_block(r0, r1, rows, actions, S, C, gens, normals, noise, disturbance, 
     estimate as commanded, with the delivery's covariance added to the filter's. The impulse
     counted (``last_dv``, ``dv_total``) is the delivered one.
     """
-    p, ekf_p = params[0], ekf_params[0]
     nhold, nsub = p.hold_slots, p.filter_substeps
-    ws = _workspace(model, S[0].est.shape[0], nhold)
     dv, sent, acc, x_new = ws.dv, ws.dv_out, ws.acc, ws.x_new
-    for r in range(r0, r1):
-        i = rows[r]
-        row, cnt = S[i], C[i]
-        g = gens[i]
-        for j in range(normals.shape[1]):
-            for k in range(3):
-                normals[r, j, k] = g.standard_normal()
+    i = rows[r]
+    row, cnt = S[i], C[i]
+    g = gens[i]
+    for j in range(normals.shape[1]):
         for k in range(3):
-            noise[r, k] = g.standard_normal()
-        cnt.reason = Termination.NONE
-        dist.held_accelerations(disturbance[i], row.t, row.dt, nhold, normals[r], acc)
-        for k in range(3):
-            dv[k] = min(max(actions[i, k], -1.0), 1.0) * p.dv_max
-        size = math.sqrt(dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])
-        if size < p.dv_min:
-            dv[0] = dv[1] = dv[2] = size = 0.0
-        if p.od_errors:
-            for k in range(6):
-                ws.od[k] = g.standard_normal()
-        if p.execution_errors:
-            n0, n1, n2, n3 = g.standard_normal(), g.standard_normal(), g.standard_normal(), \
-                g.standard_normal()  # fmt: skip
-            size = maneuver.execute(dv, n0, n1, n2, n3, p.dv_error_fraction, p.dv_error_fixed,
-                                    p.dv_pointing, sent)  # fmt: skip
-        else:
-            for k in range(3):
-                sent[k] = dv[k]
-        row.last_dv = size
-        row.dv_total += size
-        truth = row.truth
-        for k in range(3):
-            truth[3 + k] += sent[k]
-        if p.ephemeris:
-            steps = nbody.propagate_rotating(truth, row.t + p.eph_offset, row.dt, p.mu, world[0],
-                                             acc, p.truth_tolerance, x_new)  # fmt: skip
-        elif dist.sun_parameters(disturbance[i], row.t, ws.sun):
-            steps = dopri.propagate(truth, row.dt, p.mu, acc, ws.sun, p.truth_tolerance, x_new)
-        else:
-            steps = dopri.propagate(truth, row.dt, p.mu, acc, None, p.truth_tolerance, x_new)
-        ok = steps >= 0
+            normals[r, j, k] = g.standard_normal()
+    for k in range(3):
+        noise[r, k] = g.standard_normal()
+    cnt.reason = Termination.NONE
+    dist.held_accelerations(disturbance[i], row.t, row.dt, nhold, normals[r], acc)
+    for k in range(3):
+        dv[k] = min(max(actions[i, k], -1.0), 1.0) * p.dv_max
+    size = math.sqrt(dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])
+    if size < p.dv_min:
+        dv[0] = dv[1] = dv[2] = size = 0.0
+    if p.od_errors:
         for k in range(6):
-            ok = ok and math.isfinite(x_new[k])
-        if ok:
-            for k in range(6):
-                truth[k] = x_new[k]
-            for k in range(3):
-                row.est[3 + k] += dv[k]
-            if p.execution_errors and p.navigation:
-                maneuver.add_execution_covariance(dv, p.dv_error_fraction, p.dv_error_fixed,
-                                                  p.dv_pointing, row.cov, 3)  # fmt: skip
-        else:  # reached a primary within the interval: undo the impulse, keep the state, end
-            for k in range(3):
-                truth[3 + k] -= sent[k]
-            cnt.reason = Termination.DIVERGED
-        row.t += row.dt  # (before the projection: a baseline's nearest point is searched from it)
-        _project_truth(row, model, ws, p, world)
-        if ok and not _filter(row, noise[r], ws.od, ekf.MODE_STEP, row.dt / nsub, nsub, ekf_p, p,
-                              model, world, ws):  # fmt: skip
-            cnt.reason = Termination.DIVERGED  # the filter failed (not the truth)
-        cnt.steps += 1
-        schedule = world[2]
-        if schedule.shape[0] > 0:  # the next interval of the decision schedule
-            k = min(np.searchsorted(schedule, row.t + 1e-9) - 1, schedule.shape[0] - 2)
-            row.dt = schedule[k + 1] - schedule[k]
+            ws.od[k] = g.standard_normal()
+    if p.execution_errors:
+        n0, n1, n2, n3 = g.standard_normal(), g.standard_normal(), g.standard_normal(), \
+            g.standard_normal()  # fmt: skip
+        size = maneuver.execute(dv, n0, n1, n2, n3, p.dv_error_fraction, p.dv_error_fixed,
+                                p.dv_pointing, sent)  # fmt: skip
+    else:
+        for k in range(3):
+            sent[k] = dv[k]
+    row.last_dv = size
+    row.dv_total += size
+    truth = row.truth
+    for k in range(3):
+        truth[3 + k] += sent[k]
+    if p.ephemeris:
+        steps = nbody.propagate_rotating(truth, row.t + p.eph_offset, row.dt, p.mu, world[0],
+                                         acc, p.truth_tolerance, x_new)  # fmt: skip
+    elif dist.sun_parameters(disturbance[i], row.t, ws.sun):
+        steps = dopri.propagate(truth, row.dt, p.mu, acc, ws.sun, p.truth_tolerance, x_new)
+    else:
+        steps = dopri.propagate(truth, row.dt, p.mu, acc, None, p.truth_tolerance, x_new)
+    ok = steps >= 0
+    for k in range(6):
+        ok = ok and math.isfinite(x_new[k])
+    if ok:
+        for k in range(6):
+            truth[k] = x_new[k]
+        for k in range(3):
+            row.est[3 + k] += dv[k]
+        if p.execution_errors and p.navigation:
+            maneuver.add_execution_covariance(dv, p.dv_error_fraction, p.dv_error_fixed,
+                                              p.dv_pointing, row.cov, 3)  # fmt: skip
+    else:  # reached a primary within the interval: undo the impulse, keep the state, end
+        for k in range(3):
+            truth[3 + k] -= sent[k]
+        cnt.reason = Termination.DIVERGED
+    row.t += row.dt  # (before the projection: a baseline's nearest point is searched from it)
+    _project_truth(row, model, ws, p, world)
+    if ok and not _filter(row, noise[r], ws.od, ekf.MODE_STEP, row.dt / nsub, nsub, ekf_p, p,
+                          model, world, ws):  # fmt: skip
+        cnt.reason = Termination.DIVERGED  # the filter failed (not the truth)
+    cnt.steps += 1
+    schedule = world[2]
+    if schedule.shape[0] > 0:  # the next interval of the decision schedule
+        k = min(np.searchsorted(schedule, row.t + 1e-9) - 1, schedule.shape[0] - 2)
+        row.dt = schedule[k + 1] - schedule[k]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _step_part(counter, rows, actions, S, C, gens, normals, noise, disturbance, ekf_params, params,
+               model, world):  # fmt: skip
+    """Step positions of ``rows`` (:func:`_step_row`) claimed one at a time from ``counter``
+    (:func:`_claim`) until none is left: one thread's share of a batch."""
+    p, ekf_p = params[0], ekf_params[0]
+    ws = _workspace(model, S[0].est.shape[0], p.hold_slots)
+    m = rows.shape[0]
+    r = _claim(counter)
+    while r < m:
+        _step_row(r, rows, actions, S, C, gens, normals, noise, disturbance, ekf_p, p, model,
+                  world, ws)  # fmt: skip
+        _atomic_add(counter, 1, 1)
+        r = _claim(counter)
+
+
+@intrinsic
+def _atomic_add(typingctx, counter, index, value):
+    """counter[index] += value as one atomic operation (sequentially consistent); returns the
+    value before. ``counter`` a contiguous int64 array, shared between threads."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+    sig = types.int64(counter, types.intp, types.int64)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
+        return builder.atomic_rmw("add", ptr, args[2], "seq_cst")
+
+    return sig, codegen
+
+
+@intrinsic
+def _atomic_load(typingctx, counter, index):
+    """counter[index] read as one atomic operation (acquire: what the thread that wrote it had
+    written before is visible), so that a loop reading it sees another thread's writes."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+    sig = types.int64(counter, types.intp)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
+        return builder.load_atomic(ptr, "acquire", 8)
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _claim(counter):
+    """The next position of a batch for this thread: ``counter`` = (positions claimed, positions
+    finished), int64, shared by the threads of one call."""
+    return _atomic_add(counter, 0, 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _wait_finished(counter, m, spins):
+    """Whether all m positions of ``counter`` were finished, read up to ``spins`` times (a
+    finished batch is seen at once; otherwise this thread spins while the others end their
+    last rows, without the wake-up of a blocking wait)."""
+    for _ in range(spins):
+        if _atomic_load(counter, 1) >= m:
+            return True
+    return False
 
 
 _POOL: list = [None, 0]  # the worker threads of the batches and the process that made them
+#: Reads of the finished count before the caller blocks on the workers' futures (milliseconds of
+#: spinning at most: the workers' last rows take tens of microseconds).
+SPINS = 1_000_000
 
 
-def _in_parallel(kernel, m: int, per_part: int, args, weights=None) -> None:
-    """kernel(r0, r1, *args) over 0 <= r < m, the range split between this thread and workers.
+def _in_parallel(kernel, m: int, per_part: int, args) -> None:
+    """kernel(counter, *args) in this thread and in workers, sharing the positions 0 <= r < m.
 
-    As many parts as numba may use threads (NUMBA_NUM_THREADS), each of at least ``per_part``
-    rows; of equal numbers of rows, or of equal sums of the rows' ``weights`` (m). The kernels
-    release the GIL; idle workers wait on a queue instead of spinning, so a busy machine does not
-    stall every call (numba's OpenMP pool spins between parallel regions).
+    As many threads as numba may use (NUMBA_NUM_THREADS), with at least ``per_part`` positions
+    each. Each thread claims positions one at a time from ``counter`` (:func:`_claim`) until none
+    is left, so the work is balanced whatever the rows cost and however late a worker starts (a
+    worker woken from its queue starts tens of microseconds after this thread); which thread runs
+    a row does not change its result. This thread then waits until every position is finished.
+    The kernels release the GIL; idle workers wait on a queue instead of spinning, so a busy
+    machine does not stall every call (numba's OpenMP pool spins between parallel regions).
     """
+    counter = np.zeros(2, dtype=np.int64)
     parts = max(1, min(numba.config.NUMBA_NUM_THREADS, m // per_part))
     if parts == 1:
-        kernel(0, m, *args)
+        kernel(counter, *args)
         return
     if _POOL[0] is None or _POOL[1] != os.getpid():  # none yet, or inherited through a fork
         _POOL[:] = ThreadPoolExecutor(numba.config.NUMBA_NUM_THREADS - 1, "lunar_gym"), os.getpid()
-    if weights is None:
-        bounds = [m * p // parts for p in range(parts + 1)]
-    else:
-        cum = np.cumsum(weights)
-        cuts = np.searchsorted(cum, cum[-1] * np.arange(1, parts) / parts).tolist()
-        bounds = [0, *cuts, m]
-    futures = [_POOL[0].submit(kernel, bounds[p], bounds[p + 1], *args) for p in range(1, parts)]
-    kernel(0, bounds[1], *args)
-    for f in futures:
-        f.result()
+    futures = [_POOL[0].submit(kernel, counter, *args) for _ in range(1, parts)]
+    kernel(counter, *args)
+    if not _wait_finished(counter, m, SPINS):  # a worker is slow, or failed: its error is raised
+        for f in futures:
+            f.result()
+    # (a worker that had not started by then finds no position left and returns)
 
 
 @numba.njit(cache=True, error_model="numpy")
 def step_serial(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance,
                 ekf_params, params, model, world, obs_map):  # fmt: skip
     """:func:`step_rows` of a small batch, in this thread: one kernel call."""
-    _step_block(0, rows.shape[0], rows, actions, S, C, gens, normals, noise, disturbance,
-                ekf_params, params, model, world)  # fmt: skip
+    _step_part(np.zeros(2, dtype=np.int64), rows, actions, S, C, gens, normals, noise,
+               disturbance, ekf_params, params, model, world)  # fmt: skip
     observe(S, C, Sf, obs, done, params, obs_map)
 
 
@@ -333,21 +412,9 @@ def step_rows(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturba
         step_serial(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance,
                     ekf_params, params, model, world, obs_map)  # fmt: skip
         return
-    args = (
-        rows,
-        actions,
-        S,
-        C,
-        gens,
-        normals,
-        noise,
-        disturbance,
-        ekf_params,
-        params,
-        model,
-        world,
-    )
-    _in_parallel(_step_block, rows.shape[0], BLOCK, args)
+    args = (rows, actions, S, C, gens, normals, noise, disturbance, ekf_params, params, model,
+            world)  # fmt: skip
+    _in_parallel(_step_part, rows.shape[0], BLOCK, args)
     observe(S, C, Sf, obs, done, params, obs_map)
 
 
@@ -425,45 +492,41 @@ def _draw_start(g, d, n_normals):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _reset_block(r0, r1, rows, draws, n_normals, gens, S, C, p0, max_steps, ekf_params, params,
-                 model, world, period, ok):  # fmt: skip
-    """Start the episodes of ``rows[r0:r1]`` from ``draws[r0:r1]``, first drawn here from each
-    row's generator (:func:`_draw_start`) when ``n_normals`` >= 0 (-1: drawn by the caller)."""
+def _step_reset_part(counter, tasks, n_step, draws, n_normals, coast, actions, S, C, gens, normals,
+                     noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
+                     ok):  # fmt: skip
+    """One thread's share of :func:`step_reset_rows`: positions of ``tasks`` claimed one at a
+    time from ``counter``, the new episodes first (the longer work, so that the last rows to
+    end are short). Position r < ``n_step`` is stepped (:func:`_step_row`); a new episode,
+    position r = n_step + c, starts from ``draws[c]``, first drawn here from the row's generator
+    (:func:`_draw_start`) when ``n_normals`` >= 0 (-1: drawn by the caller), ``ok[c]`` False
+    when the filter's first update failed, then coasts ``coast`` intervals without an impulse,
+    the orbit-determination arc (its steps not counted)."""
     p, ekf_p = params[0], ekf_params[0]
     ws = _workspace(model, S[0].est.shape[0], p.hold_slots)
-    for r in range(r0, r1):
-        i = rows[r]
-        if n_normals >= 0:
-            _draw_start(gens[i], draws[r], n_normals)
-        ok[r] = _reset_row(draws[r], S[i], C[i], p0, max_steps, ekf_p, p, model, world, period, ws)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _step_reset_block(r0, r1, tasks, n_step, draws, n_normals, coast, actions, S, C, gens, normals,
-                      noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
-                      ok):  # fmt: skip
-    """Positions r0 <= r < r1 of ``tasks``: the first ``n_step`` rows of it are stepped
-    (:func:`_step_block`), the others start episodes from ``draws[r - n_step]`` (``ok[r -
-    n_step]`` False when the filter's first update failed) and coast ``coast`` intervals without
-    an impulse, the orbit-determination arc (its steps not counted)."""
-    s1 = min(r1, n_step)
-    if r0 < s1:
-        _step_block(r0, s1, tasks, actions, S, C, gens, normals, noise, disturbance, ekf_params,
-                    params, model, world)  # fmt: skip
-    q0 = max(r0, n_step)
-    if q0 >= r1:
-        return
-    _reset_block(q0 - n_step, r1 - n_step, tasks[n_step:], draws, n_normals, gens, S, C, p0,
-                 max_steps, ekf_params, params, model, world, period, ok)  # fmt: skip
-    if coast > 0:
-        for r in range(q0, r1):
-            for k in range(3):
-                actions[tasks[r], k] = 0.0
-        for _ in range(coast):
-            _step_block(q0, r1, tasks, actions, S, C, gens, normals, noise, disturbance,
-                        ekf_params, params, model, world)  # fmt: skip
-        for r in range(q0, r1):
-            C[tasks[r]].steps = 0
+    m = tasks.shape[0]
+    n_new = m - n_step
+    c = _claim(counter)
+    while c < m:
+        if c < n_new:
+            r = n_step + c
+            i = tasks[r]
+            if n_normals >= 0:
+                _draw_start(gens[i], draws[c], n_normals)
+            ok[c] = _reset_row(draws[c], S[i], C[i], p0, max_steps, ekf_p, p, model, world, period,
+                               ws)  # fmt: skip
+            if coast > 0:
+                for k in range(3):
+                    actions[i, k] = 0.0
+                for _ in range(coast):
+                    _step_row(r, tasks, actions, S, C, gens, normals, noise, disturbance, ekf_p, p,
+                              model, world, ws)  # fmt: skip
+                C[i].steps = 0
+        else:
+            _step_row(c - n_new, tasks, actions, S, C, gens, normals, noise, disturbance, ekf_p,
+                      p, model, world, ws)  # fmt: skip
+        _atomic_add(counter, 1, 1)
+        c = _claim(counter)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -487,9 +550,9 @@ def step_reset_serial(tasks, n_step, draws, n_normals, coast, actions, S, C, Sf,
                       period, obs_map):  # fmt: skip
     """:func:`step_reset_rows` of a small batch, in this thread: one kernel call."""
     ok = np.empty(tasks.shape[0] - n_step, dtype=np.bool_)
-    _step_reset_block(0, tasks.shape[0], tasks, n_step, draws, n_normals, coast, actions, S, C,
-                      gens, normals, noise, disturbance, p0, max_steps, ekf_params, params, model,
-                      world, period, ok)  # fmt: skip
+    _step_reset_part(np.zeros(2, dtype=np.int64), tasks, n_step, draws, n_normals, coast, actions,
+                     S, C, gens, normals, noise, disturbance, p0, max_steps, ekf_params, params,
+                     model, world, period, ok)  # fmt: skip
     return _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map)
 
 
@@ -506,8 +569,7 @@ def step_reset_rows(tasks, n_step, draws, n_normals, coast, actions, S, C, Sf, o
     A start: the control interval is the period at chi (``period``, the model's spline) over
     ``impulses_per_rev``; the estimate is truth + sqrt(p0) * error with covariance ``p0`` (n_est
     x n_est), updated with the first measurement. Each row does what it would alone, so the
-    results are those of stepping, then starting, in separate calls. The batch is split between
-    threads by the rows' work: a start with its coast counts as 1 + ``coast`` steps.
+    results are those of stepping, then starting, in separate calls.
     """
     m = tasks.shape[0]
     args = (tasks, n_step, draws, n_normals, coast, actions, S, C, Sf, obs, done, gens, normals,
@@ -516,11 +578,9 @@ def step_reset_rows(tasks, n_step, draws, n_normals, coast, actions, S, C, Sf, o
     if m <= BLOCK:
         return step_reset_serial(*args)
     ok = np.empty(m - n_step, dtype=np.bool_)
-    weights = np.ones(m)
-    weights[n_step:] = 1.0 + coast
     part = (tasks, n_step, draws, n_normals, coast, actions, S, C, gens, normals, noise,
             disturbance, p0, max_steps, ekf_params, params, model, world, period, ok)  # fmt: skip
-    _in_parallel(_step_reset_block, m, BLOCK, part, weights)
+    _in_parallel(_step_reset_part, m, BLOCK, part)
     return _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map)
 
 

@@ -26,8 +26,10 @@ class FamilyKeepingVectorEnv(ObservationDecoders, VectorEnv):
     ``num_envs`` single envs bit for bit. Autoreset is ``NEXT_STEP`` (Gymnasium's default): the step
     after an episode ends resets that sub-env and returns its first observation with reward 0.
     ``infos`` are dicts of arrays (one entry per sub-env) with the single env's keys. Batches of
-    more than 4 sub-envs are split between ``NUMBA_NUM_THREADS`` threads (the machine's cores by
-    default), which wait without spinning between steps.
+    more than 4 sub-envs are shared between ``NUMBA_NUM_THREADS`` threads (the machine's cores by
+    default), which claim the sub-envs one at a time, so a late or slow thread takes fewer; the
+    workers wait without spinning between steps (the calling thread spins at the end of a step
+    while the others finish their last sub-envs, a millisecond at most).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -48,6 +50,7 @@ class FamilyKeepingVectorEnv(ObservationDecoders, VectorEnv):
         self._rngs = [seeding.np_random()[0] for _ in range(self.num_envs)]
         self._needs_reset = np.ones(self.num_envs, dtype=bool)
         self._started = False
+        self._mask_keys = None  # the infos' mask keys, "_" + each entry's (_infos)
 
     @property
     def model(self):
@@ -99,8 +102,10 @@ class FamilyKeepingVectorEnv(ObservationDecoders, VectorEnv):
 
     def _infos(self) -> dict:
         out = self._sim.infos()
-        # every entry is set in every sub-env
-        masks = np.ones((len(out), self.num_envs), dtype=bool)
-        for key, mask in zip(list(out), masks, strict=True):
-            out["_" + key] = mask
+        if self._mask_keys is None:  # (the simulator's entries are fixed)
+            self._mask_keys = tuple("_" + key for key in out)
+        # every entry is set in every sub-env (new masks each step: wrappers write into them)
+        out.update(
+            zip(self._mask_keys, np.ones((len(out), self.num_envs), dtype=bool), strict=True)
+        )
         return out

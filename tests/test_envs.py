@@ -463,6 +463,9 @@ def test_vector_reset_options_apply_per_sub_env():
     chis = [lo + 0.2 * (hi - lo), lo + 0.8 * (hi - lo)]
     _, info = venv.reset(seed=1, options={"chi_km": chis, "insertion_error": False})
     assert np.allclose(venv.model.system.to_km(info["chi"]), chis, atol=1e-3)
+    # the options do not outlive their reset: the next plain one starts as a new env's does
+    fresh = FamilyKeepingVectorEnv(2, revolutions=1, od_intervals=0)
+    assert np.array_equal(venv.reset(seed=3)[0], fresh.reset(seed=3)[0])
 
 
 def test_the_paper_basis_flies_in_the_env():

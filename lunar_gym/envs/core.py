@@ -568,6 +568,7 @@ class Simulator:
         self._inputs = np.zeros((n, width + 3))
         self._gens = self._gens_src = None  # the typed list of the generators (_generators)
         self._draws = np.zeros(n, dtype=RESET_DRAWS)  # a reset's draws (its first rows)
+        self._draws_plain = False  # whether all its rows ask for the drawn start (no options)
         # the episode record of a disturbance whose start draws nothing (None if it draws)
         self._episode_record = (
             None if any(c.draws_at_start for c in self.disturbance.components)
@@ -592,11 +593,12 @@ class Simulator:
         # arguments (_advance), the reward
         self._compiled, self._step_args = {}, None
         self._reward = self.state["reward"]
+        self._reason = self.counters["reason"]
 
     def __getstate__(self):
         state = self.__dict__.copy()
         for view in ("_flat", "_normals", "_noise", "_compiled", "_step_args", "_reward",
-                     "_draws_flat", "_draws_start"):  # fmt: skip
+                     "_reason", "_draws_flat", "_draws_start"):  # fmt: skip
             del state[view]
         state["_gens"] = state["_gens_src"] = None  # made again from the caller's generators
         return state
@@ -670,10 +672,9 @@ class Simulator:
         the restarted rows' being their new episodes' (not ended, their reward that of the
         start)."""
         self._actions[...] = actions
-        starting = np.flatnonzero(restart)
-        tasks = np.concatenate([np.flatnonzero(~restart), starting])
-        self._step_reset(tasks, self.n - starting.size, *self._reset_draws(starting, rngs, None),
-                         rngs)  # fmt: skip
+        tasks = np.argsort(restart, kind="stable")  # the rows stepped, then the restarted, in order
+        n_step = self.n - np.count_nonzero(restart)
+        self._step_reset(tasks, n_step, *self._reset_draws(tasks[n_step:], rngs, None), rngs)
         return self._outcome()
 
     def _reset_draws(self, rows: np.ndarray, rngs, options) -> tuple[np.ndarray, int]:
@@ -688,10 +689,12 @@ class Simulator:
         error.
         """
         cfg = self.config
-        start = self._start_options(options, rows.size)
         draws, flat, starts = self._draws[: rows.size], self._draws_flat, self._draws_start
-        for key, values in start.items():
-            draws[key] = values
+        if options or not self._draws_plain:  # (else every held row has the drawn start already)
+            target = draws if options else self._draws
+            for key, values in self._start_options(options, rows.size).items():
+                target[key] = values
+            self._draws_plain = not options
         col = _DRAW_COLUMNS
         disp, est_end = col["dispersion"], col["estimate_error"]
         # with the EKF the estimate error and the first noise; with the OD model its first error
@@ -845,7 +848,7 @@ class Simulator:
             key: block[:, c] if shape is None else block[:, c].reshape(self.n, *shape)
             for key, c, shape in self._info_layout
         }
-        info["termination"] = _TERMINATION_LABELS[self.counters["reason"]]
+        info["termination"] = _TERMINATION_LABELS[self._reason]
         return info
 
     def info_row(self, i: int) -> dict:
@@ -855,7 +858,7 @@ class Simulator:
             key: b[c] if shape is None else b[c].reshape(shape)
             for key, c, shape in self._info_layout
         }
-        info["termination"] = _TERMINATION_LABELS[self.counters["reason"][i]]
+        info["termination"] = _TERMINATION_LABELS[self._reason[i]]
         return info
 
 

@@ -7,7 +7,10 @@ Prints the median of repeated runs of steps per second for the single env (throu
 with its wrappers), its time per reset, and env-steps per second for the native vector env, with
 Gymnasium's ``Pendulum-v1`` measured in the same run as the machine's yardstick. Targets on a 2-core
 machine: single >= 20,000 steps/s, vector (64) >= 100,000 env-steps/s. Steps that reset count as
-steps.
+steps. The yardstick is timed in turn with the env, one Pendulum run before each of the env's
+(``--repeats`` rounds of Pendulum, single, vector), and each ratio is the median of the rounds'
+own ratios: on a shared machine whose speed drifts within a run, each env run is set against the
+yardstick's run beside it, not against one taken a minute before.
 ``--compare REF`` measures this tree against git revision REF in the same run (``_util``);
 ``--scaling`` also runs the vector env's batch on one thread, for the second thread's ratio, and
 the same ratio for a plain vectorised arithmetic loop (the machine's own, whatever the env does);
@@ -120,9 +123,9 @@ def main(argv=None) -> None:
                     help="also time the vector env without the filter, and without the filter "
                     "and the disturbance, in the same run")  # fmt: skip
     args = ap.parse_args(argv)
-    pendulum = single_rate(gym.make("Pendulum-v1"), args.steps, args.repeats)
-    record("Pendulum-v1 steps/s", pendulum, "steps/s")
-    print(f"Pendulum-v1 (yardstick):       {pendulum:12,.0f} steps/s")
+    yardstick = gym.make("Pendulum-v1")
+    single_rate(yardstick, 200, 1)
+    pendulum_runs = []
     batches = max(args.steps // args.num_envs, 20)  # vector steps per timed run
     models = ("rk4", "dopri") if args.filter_model == "both" else (args.filter_model,)
     rates = {}
@@ -134,21 +137,31 @@ def main(argv=None) -> None:
             label += f" filter_tolerance={args.filter_tolerance:g}"
         env = gym.make(args.env, **kw)
         single_rate(env, 200, 1)  # warm-up: numba and heyoka caches
-        single = single_rate(env, args.steps, args.repeats)
-        reset = reset_time(env, max(args.steps // 10, 20), args.repeats)
         venv = make_vector(args, **kw)
-        vec = vector_rate(venv, batches, args.repeats)
+        runs = []  # rounds of (Pendulum, single, vector), each timed beside the others
+        for _ in range(args.repeats):
+            runs.append((single_rate(yardstick, args.steps, 1), single_rate(env, args.steps, 1),
+                         vector_rate(venv, batches, 1)))  # fmt: skip
+        pendulum_runs += [r[0] for r in runs]
+        single, vec = (statistics.median(r[k] for r in runs) for k in (1, 2))
+        single_x, vec_x = (statistics.median(r[k] / r[0] for r in runs) for k in (1, 2))
+        reset = reset_time(env, max(args.steps // 10, 20), args.repeats)
         rates[model] = single, vec
         record(f"{label} single env steps/s", single, "steps/s")
         record(f"{label} single env reset us", reset * 1e6, "us", higher_is_better=False)
         record(f"{label} vector x{args.num_envs} env-steps/s", vec, "env-steps/s")
+        record(f"{label} single / Pendulum-v1", single_x, "x")
+        record(f"{label} vector x{args.num_envs} / Pendulum-v1", vec_x, "x")
+        print(f"Pendulum-v1 (yardstick), beside {label}: "
+              f"{statistics.median(r[0] for r in runs):12,.0f} steps/s "
+              f"({min(r[0] for r in runs):,.0f}-{max(r[0] for r in runs):,.0f})")  # fmt: skip
         print(
-            f"{label} single env:  {single:12,.0f} steps/s  ({single / pendulum:.2f}x Pendulum; "
+            f"{label} single env:  {single:12,.0f} steps/s  ({single_x:.2f}x Pendulum; "
             "target >= 20,000)"
         )
         print(f"{label} single env reset: {reset * 1e6:10.1f} us")
         print(
-            f"{label} vector x{args.num_envs}:  {vec:12,.0f} env-steps/s  ({vec / pendulum:.2f}x "
+            f"{label} vector x{args.num_envs}:  {vec:12,.0f} env-steps/s  ({vec_x:.2f}x "
             "Pendulum; target >= 100,000)"
         )
         if args.scaling and numba.config.NUMBA_NUM_THREADS > 1:  # the batch on one thread
@@ -162,10 +175,15 @@ def main(argv=None) -> None:
                 print(f"a vectorised arithmetic loop: 2 threads give {machine_scaling():.2f}x one")
     if args.bounds:  # the pipeline's parts switched off, one after the other
         for label, kw in BOUNDS.items():
-            vec = vector_rate(make_vector(args, **kw), batches, args.repeats)
+            venv = make_vector(args, **kw)
+            runs = [(single_rate(yardstick, args.steps, 1), vector_rate(venv, batches, 1))
+                    for _ in range(args.repeats)]  # fmt: skip
+            pendulum_runs += [r[0] for r in runs]
+            vec = statistics.median(r[1] for r in runs)
             record(f"{args.env} {label} vector x{args.num_envs} env-steps/s", vec, "env-steps/s")
             print(f"{args.env} {label}, vector x{args.num_envs}: {vec:12,.0f} env-steps/s "
-                  f"({vec / pendulum:.2f}x Pendulum)")  # fmt: skip
+                  f"({statistics.median(v / p for p, v in runs):.2f}x Pendulum)")  # fmt: skip
+    record("Pendulum-v1 steps/s", statistics.median(pendulum_runs), "steps/s")
     if len(rates) == 2:
         (s0, v0), (s1, v1) = rates["rk4"], rates["dopri"]
         print(f"filter_model=dopri / rk4: single {s1 / s0:.2f}x, vector {v1 / v0:.2f}x")

@@ -13,7 +13,7 @@ with a baseline reference (``params.baseline``) both projections are the baselin
 ``world`` = (the ephemeris table, the baseline's table, the schedule), empty arrays in the
 CR3BP. Each row runs the same
 per-row function (``_step_row``) whatever the batch's size and whichever thread runs it
-(the threads of a large batch claim its rows one at a time, see ``_in_parallel``), so results
+(the threads of a large batch claim its rows as they go, see ``_in_parallel``), so results
 do not depend on the batch.
 
 The arrays, named in :mod:`lunar_gym.envs.spec`: ``S`` the episode states (records of
@@ -290,17 +290,18 @@ def _step_row(r, rows, actions, S, C, gens, normals, noise, disturbance, ekf_p, 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _step_part(counter, rows, actions, S, C, gens, normals, noise, disturbance, ekf_params, params,
                model, world):  # fmt: skip
-    """Step positions of ``rows`` (:func:`_step_row`) claimed one at a time from ``counter``
-    (:func:`_claim`) until none is left: one thread's share of a batch."""
+    """Step positions of ``rows`` (:func:`_step_row`) claimed from ``counter`` (:func:`_claim`)
+    until none is left: one thread's share of a batch."""
     p, ekf_p = params[0], ekf_params[0]
     ws = _workspace(model, S[0].est.shape[0], p.hold_slots)
     m = rows.shape[0]
-    r = _claim(counter)
-    while r < m:
-        _step_row(r, rows, actions, S, C, gens, normals, noise, disturbance, ekf_p, p, model,
-                  world, ws)  # fmt: skip
-        _atomic_add(counter, 1, 1)
-        r = _claim(counter)
+    start, end = _claim(counter, m)
+    while start < m:
+        for r in range(start, end):
+            _step_row(r, rows, actions, S, C, gens, normals, noise, disturbance, ekf_p, p, model,
+                      world, ws)  # fmt: skip
+        _atomic_add(counter, 1, end - start)
+        start, end = _claim(counter, m)
 
 
 @intrinsic
@@ -336,10 +337,26 @@ def _atomic_load(typingctx, counter, index):
 
 
 @numba.njit(cache=True, inline="always")
-def _claim(counter):
-    """The next position of a batch for this thread: ``counter`` = (positions claimed, positions
-    finished), int64, shared by the threads of one call."""
-    return _atomic_add(counter, 0, 1)
+def _claim(counter, m):
+    """The next positions [start, end) of a batch of m for this thread (start >= m: none left).
+
+    ``counter`` = (positions claimed, positions finished, threads sharing), int64, shared by
+    the threads of one call. Guided: each claim takes 1 / (2 threads) of what is left, at least
+    one position, so the threads first work through long contiguous runs of rows (adjacent rows
+    share cache lines: interleaved single rows made both threads write the same lines) and end
+    on single rows, which keeps them balanced.
+    """
+    size = max(1, (m - _atomic_load(counter, 0)) // (2 * counter[2]))
+    start = _atomic_add(counter, 0, size)
+    return start, min(start + size, m)
+
+
+@numba.njit(cache=True, inline="always")
+def _counter(threads):
+    """A batch's counter for ``threads`` threads, none claimed or finished (see :func:`_claim`)."""
+    counter = np.zeros(3, dtype=np.int64)
+    counter[2] = threads
+    return counter
 
 
 @numba.njit(cache=True, nogil=True)
@@ -363,15 +380,15 @@ def _in_parallel(kernel, m: int, per_part: int, args) -> None:
     """kernel(counter, *args) in this thread and in workers, sharing the positions 0 <= r < m.
 
     As many threads as numba may use (NUMBA_NUM_THREADS), with at least ``per_part`` positions
-    each. Each thread claims positions one at a time from ``counter`` (:func:`_claim`) until none
-    is left, so the work is balanced whatever the rows cost and however late a worker starts (a
-    worker woken from its queue starts tens of microseconds after this thread); which thread runs
-    a row does not change its result. This thread then waits until every position is finished.
+    each. Each thread claims runs of positions from ``counter`` (:func:`_claim`: a share of what
+    is left, down to single positions) until none is left, so the work is balanced whatever the
+    rows cost and however late a worker starts (a worker woken from its queue starts tens of
+    microseconds after this thread); which thread runs a row does not change its result. This thread then waits until every position is finished.
     The kernels release the GIL; idle workers wait on a queue instead of spinning, so a busy
     machine does not stall every call (numba's OpenMP pool spins between parallel regions).
     """
-    counter = np.zeros(2, dtype=np.int64)
     parts = max(1, min(numba.config.NUMBA_NUM_THREADS, m // per_part))
+    counter = _counter(parts)
     if parts == 1:
         kernel(counter, *args)
         return
@@ -389,7 +406,7 @@ def _in_parallel(kernel, m: int, per_part: int, args) -> None:
 def step_serial(rows, actions, S, C, Sf, obs, done, gens, normals, noise, disturbance,
                 ekf_params, params, model, world, obs_map):  # fmt: skip
     """:func:`step_rows` of a small batch, in this thread: one kernel call."""
-    _step_part(np.zeros(2, dtype=np.int64), rows, actions, S, C, gens, normals, noise,
+    _step_part(_counter(1), rows, actions, S, C, gens, normals, noise,
                disturbance, ekf_params, params, model, world)  # fmt: skip
     observe(S, C, Sf, obs, done, params, obs_map)
 
@@ -495,8 +512,8 @@ def _draw_start(g, d, n_normals):
 def _step_reset_part(counter, tasks, n_step, draws, n_normals, coast, actions, S, C, gens, normals,
                      noise, disturbance, p0, max_steps, ekf_params, params, model, world, period,
                      ok):  # fmt: skip
-    """One thread's share of :func:`step_reset_rows`: positions of ``tasks`` claimed one at a
-    time from ``counter``, the new episodes first (the longer work, so that the last rows to
+    """One thread's share of :func:`step_reset_rows`: positions of ``tasks`` claimed from
+    ``counter`` (:func:`_claim`), the new episodes first (the longer work, so that the last rows to
     end are short). Position r < ``n_step`` is stepped (:func:`_step_row`); a new episode,
     position r = n_step + c, starts from ``draws[c]``, first drawn here from the row's generator
     (:func:`_draw_start`) when ``n_normals`` >= 0 (-1: drawn by the caller), ``ok[c]`` False
@@ -506,27 +523,28 @@ def _step_reset_part(counter, tasks, n_step, draws, n_normals, coast, actions, S
     ws = _workspace(model, S[0].est.shape[0], p.hold_slots)
     m = tasks.shape[0]
     n_new = m - n_step
-    c = _claim(counter)
-    while c < m:
-        if c < n_new:
-            r = n_step + c
-            i = tasks[r]
-            if n_normals >= 0:
-                _draw_start(gens[i], draws[c], n_normals)
-            ok[c] = _reset_row(draws[c], S[i], C[i], p0, max_steps, ekf_p, p, model, world, period,
-                               ws)  # fmt: skip
-            if coast > 0:
-                for k in range(3):
-                    actions[i, k] = 0.0
-                for _ in range(coast):
-                    _step_row(r, tasks, actions, S, C, gens, normals, noise, disturbance, ekf_p, p,
-                              model, world, ws)  # fmt: skip
-                C[i].steps = 0
-        else:
-            _step_row(c - n_new, tasks, actions, S, C, gens, normals, noise, disturbance, ekf_p,
-                      p, model, world, ws)  # fmt: skip
-        _atomic_add(counter, 1, 1)
-        c = _claim(counter)
+    start, end = _claim(counter, m)
+    while start < m:
+        for c in range(start, end):
+            if c < n_new:
+                r = n_step + c
+                i = tasks[r]
+                if n_normals >= 0:
+                    _draw_start(gens[i], draws[c], n_normals)
+                ok[c] = _reset_row(draws[c], S[i], C[i], p0, max_steps, ekf_p, p, model, world,
+                                   period, ws)  # fmt: skip
+                if coast > 0:
+                    for k in range(3):
+                        actions[i, k] = 0.0
+                    for _ in range(coast):
+                        _step_row(r, tasks, actions, S, C, gens, normals, noise, disturbance,
+                                  ekf_p, p, model, world, ws)  # fmt: skip
+                    C[i].steps = 0
+            else:
+                _step_row(c - n_new, tasks, actions, S, C, gens, normals, noise, disturbance,
+                          ekf_p, p, model, world, ws)  # fmt: skip
+        _atomic_add(counter, 1, end - start)
+        start, end = _claim(counter, m)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -550,7 +568,7 @@ def step_reset_serial(tasks, n_step, draws, n_normals, coast, actions, S, C, Sf,
                       period, obs_map):  # fmt: skip
     """:func:`step_reset_rows` of a small batch, in this thread: one kernel call."""
     ok = np.empty(tasks.shape[0] - n_step, dtype=np.bool_)
-    _step_reset_part(np.zeros(2, dtype=np.int64), tasks, n_step, draws, n_normals, coast, actions,
+    _step_reset_part(_counter(1), tasks, n_step, draws, n_normals, coast, actions,
                      S, C, gens, normals, noise, disturbance, p0, max_steps, ekf_params, params,
                      model, world, period, ok)  # fmt: skip
     return _started(tasks, n_step, ok, S, C, Sf, obs, done, params, obs_map)

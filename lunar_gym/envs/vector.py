@@ -27,7 +27,7 @@ class FamilyKeepingVectorEnv(ObservationDecoders, VectorEnv):
     after an episode ends resets that sub-env and returns its first observation with reward 0.
     ``infos`` are dicts of arrays (one entry per sub-env) with the single env's keys. Batches of
     more than 4 sub-envs are shared between ``NUMBA_NUM_THREADS`` threads (the machine's cores by
-    default), which claim the sub-envs one at a time, so a late or slow thread takes fewer; the
+    default), which claim the sub-envs as they go, so a late or slow thread takes fewer; the
     workers wait without spinning between steps (the calling thread spins at the end of a step
     while the others finish their last sub-envs, a millisecond at most).
     """

@@ -24,6 +24,7 @@ import argparse
 import statistics
 import threading
 import time
+from functools import partial
 
 import gymnasium as gym
 import numba
@@ -45,6 +46,12 @@ def single_rate(env, steps: int, repeats: int) -> float:
                 env.reset()
         rates.append(steps / (time.perf_counter() - t0))
     return statistics.median(rates)
+
+
+def paired_rounds(runs, repeats: int) -> list[tuple[float, ...]]:
+    """``repeats`` rounds of one timed run of each of ``runs`` (callables returning a rate), in
+    turn: each round's rates were measured beside each other."""
+    return [tuple(run() for run in runs) for _ in range(repeats)]
 
 
 def reset_time(env, resets: int, repeats: int) -> float:
@@ -138,10 +145,9 @@ def main(argv=None) -> None:
         env = gym.make(args.env, **kw)
         single_rate(env, 200, 1)  # warm-up: numba and heyoka caches
         venv = make_vector(args, **kw)
-        runs = []  # rounds of (Pendulum, single, vector), each timed beside the others
-        for _ in range(args.repeats):
-            runs.append((single_rate(yardstick, args.steps, 1), single_rate(env, args.steps, 1),
-                         vector_rate(venv, batches, 1)))  # fmt: skip
+        runs = paired_rounds((partial(single_rate, yardstick, args.steps, 1),
+                              partial(single_rate, env, args.steps, 1),
+                              partial(vector_rate, venv, batches, 1)), args.repeats)  # fmt: skip
         pendulum_runs += [r[0] for r in runs]
         single, vec = (statistics.median(r[k] for r in runs) for k in (1, 2))
         single_x, vec_x = (statistics.median(r[k] / r[0] for r in runs) for k in (1, 2))
@@ -176,8 +182,8 @@ def main(argv=None) -> None:
     if args.bounds:  # the pipeline's parts switched off, one after the other
         for label, kw in BOUNDS.items():
             venv = make_vector(args, **kw)
-            runs = [(single_rate(yardstick, args.steps, 1), vector_rate(venv, batches, 1))
-                    for _ in range(args.repeats)]  # fmt: skip
+            runs = paired_rounds((partial(single_rate, yardstick, args.steps, 1),
+                                  partial(vector_rate, venv, batches, 1)), args.repeats)  # fmt: skip
             pendulum_runs += [r[0] for r in runs]
             vec = statistics.median(r[1] for r in runs)
             record(f"{args.env} {label} vector x{args.num_envs} env-steps/s", vec, "env-steps/s")

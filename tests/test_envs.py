@@ -468,6 +468,39 @@ def test_vector_reset_options_apply_per_sub_env():
     assert np.array_equal(venv.reset(seed=3)[0], fresh.reset(seed=3)[0])
 
 
+def test_observations_and_infos_are_new_arrays_each_step():
+    """The kernels write each call's observations and infos into new arrays (the thread that ran
+    a row writes its row): what an env returned is not overwritten by its next step, and a reset
+    of some rows gives the others' observations and infos as they were."""
+    from lunar_gym.envs.core import EnvConfig, Simulator
+
+    venv = gym.make_vec("lunar_gym/L2Halo-v0", num_envs=6, vectorization_mode="vector_entry_point",
+                        **FAST)  # fmt: skip
+    env = gym.make("lunar_gym/L2Halo-v0", **FAST)
+    outputs = [venv.reset(seed=0), env.reset(seed=0)]
+    copies = [(o.copy(), {k: np.copy(v) for k, v in i.items()}) for o, i in outputs]
+    outputs += [venv.step(np.full((6, 3), 0.5, np.float32)), env.step(np.full(3, 0.5, np.float32))]
+    copies += [(o[0].copy(), {k: np.copy(v) for k, v in o[4].items()}) for o in outputs[2:]]
+    venv.step(np.zeros((6, 3), np.float32))
+    env.step(np.zeros(3, np.float32))
+    for out, (obs, info) in zip(outputs, copies, strict=True):
+        o, i = (out[0], out[-1])
+        assert o.dtype == np.float32 and np.array_equal(o, obs)
+        assert all(np.array_equal(i[k], info[k]) for k in info)
+    assert not np.array_equal(outputs[2][0], venv.step(np.zeros((6, 3), np.float32))[0])
+    for n, rows in ((8, [1, 3]), (8, [0, 2, 4, 5, 7])):  # the serial and the parallel reset
+        sim = Simulator(EnvConfig.from_kwargs(dict(FAST)), n)
+        rngs = [np.random.default_rng(i) for i in range(n)]
+        sim.reset_rows(range(n), rngs)
+        sim.step(np.full((n, 3), 0.3), rngs)
+        obs, info = sim.observations().copy(), sim.infos()
+        sim.reset_rows(rows, rngs)
+        kept = np.setdiff1d(np.arange(n), rows)
+        assert np.array_equal(sim.observations()[kept], obs[kept])
+        assert not np.array_equal(sim.observations()[rows], obs[rows])
+        assert all(np.array_equal(sim.infos()[k][kept], v[kept]) for k, v in info.items())
+
+
 def test_the_paper_basis_flies_in_the_env():
     env = gym.make("lunar_gym/L2Halo-v0", basis="paper", revolutions=1)
     assert env.unwrapped.model.pieces[0].basis == "paper"

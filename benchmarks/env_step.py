@@ -12,8 +12,10 @@ steps. The yardstick is timed in turn with the env, one Pendulum run before each
 own ratios: on a shared machine whose speed drifts within a run, each env run is set against the
 yardstick's run beside it, not against one taken a minute before.
 ``--compare REF`` measures this tree against git revision REF in the same run (``_util``);
-``--scaling`` also runs the vector env's batch on one thread, for the second thread's ratio, and
-the same ratio for a plain vectorised arithmetic loop (the machine's own, whatever the env does);
+``--scaling`` also runs the vector env's batch on one thread and on all of them in turn, in short
+segments, for the second thread's ratio (the median of the segments' ratios: on a shared machine
+the one-thread speed, and the ratio with it, drift between minutes), and the same ratio for a
+plain vectorised arithmetic loop (the machine's own, whatever the env does);
 ``--bounds`` also runs the vector env without the filter (``navigation=False``) and without the
 filter and the disturbance: what is left when those cost nothing, against the same yardstick.
 """
@@ -82,21 +84,35 @@ def _arithmetic(x, n):
     return x[0]
 
 
-def machine_scaling(passes: int = 1_000_000) -> float:
-    """How much more arithmetic two threads do than one: the same loop alone, then on two threads
-    at once (each its own array), timed in turn."""
+def on_threads(threads: int, run) -> float:
+    """``run()`` with the vector env's batch split between ``threads`` threads (numba's thread
+    count, which the split reads at every step), the count restored after it."""
+    saved = numba.config.NUMBA_NUM_THREADS
+    numba.config.NUMBA_NUM_THREADS = threads
+    try:
+        return run()
+    finally:
+        numba.config.NUMBA_NUM_THREADS = saved
+
+
+def machine_scaling(passes: int = 200_000, rounds: int = 8) -> list[float]:
+    """How much more arithmetic two threads do than one, in ``rounds`` rounds of the same loop
+    alone, then on two threads at once (each its own array), timed in turn: each round's ratio."""
     xs = [np.ones(2048), np.ones(2048)]
     _arithmetic(xs[0], 1)
-    t0 = time.perf_counter()
-    _arithmetic(xs[0], passes)
-    alone = time.perf_counter() - t0
-    threads = [threading.Thread(target=_arithmetic, args=(x, passes)) for x in xs]
-    t0 = time.perf_counter()
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return 2 * alone / (time.perf_counter() - t0)
+    ratios = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        _arithmetic(xs[0], passes)
+        alone = time.perf_counter() - t0
+        threads = [threading.Thread(target=_arithmetic, args=(x, passes)) for x in xs]
+        t0 = time.perf_counter()
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        ratios.append(2 * alone / (time.perf_counter() - t0))
+    return ratios
 
 
 #: ``--bounds``: the vector env with parts of the pipeline switched off.
@@ -170,15 +186,27 @@ def main(argv=None) -> None:
             f"{label} vector x{args.num_envs}:  {vec:12,.0f} env-steps/s  ({vec_x:.2f}x "
             "Pendulum; target >= 100,000)"
         )
-        if args.scaling and numba.config.NUMBA_NUM_THREADS > 1:  # the batch on one thread
+        if args.scaling and numba.config.NUMBA_NUM_THREADS > 1:  # the batch on one thread too
             threads = numba.config.NUMBA_NUM_THREADS
-            numba.config.NUMBA_NUM_THREADS = 1  # (read by the batch split at every step)
-            one = vector_rate(venv, batches, args.repeats)
-            numba.config.NUMBA_NUM_THREADS = threads
-            print(f"{label} vector x{args.num_envs} on one thread: {one:12,.0f} env-steps/s; "
-                  f"{threads} threads give {vec / one:.2f}x")  # fmt: skip
+            segment = max(batches // 4, 5)
+            timed = partial(vector_rate, venv, segment, 1)
+            pairs = paired_rounds((timed, partial(on_threads, 1, timed)), 4 * args.repeats)
+            ratios = [a / b for a, b in pairs]
+            one = statistics.median(b for _, b in pairs)
+            record(
+                f"{label} vector x{args.num_envs} {threads} threads / one",
+                statistics.median(ratios),
+                "x",
+            )
+            print(f"{label} vector x{args.num_envs} on one thread: {one:12,.0f} env-steps/s "
+                  f"({min(b for _, b in pairs):,.0f}-{max(b for _, b in pairs):,.0f}); "
+                  f"{threads} threads give {statistics.median(ratios):.2f}x "
+                  f"({min(ratios):.2f}-{max(ratios):.2f}x over {len(pairs)} segments of "
+                  f"{segment} steps in turn)")  # fmt: skip
             if model == models[0]:
-                print(f"a vectorised arithmetic loop: 2 threads give {machine_scaling():.2f}x one")
+                loop = machine_scaling()
+                print(f"a vectorised arithmetic loop: 2 threads give {statistics.median(loop):.2f}x "
+                      f"one ({min(loop):.2f}-{max(loop):.2f}x over {len(loop)} rounds)")  # fmt: skip
     if args.bounds:  # the pipeline's parts switched off, one after the other
         for label, kw in BOUNDS.items():
             venv = make_vector(args, **kw)

@@ -304,36 +304,41 @@ def _step_part(counter, rows, actions, S, C, gens, normals, noise, disturbance, 
         start, end = _claim(counter, m)
 
 
+def _counter_item(context, builder, signature, args):
+    """The pointer to counter[index] of an atomic intrinsic's arguments (counter, index, ...)."""
+    ary = context.make_array(signature.args[0])(context, builder, args[0])
+    return cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
+
+
+def _is_counter(counter) -> bool:
+    return isinstance(counter, types.Array) and counter.dtype == types.int64
+
+
 @intrinsic
 def _atomic_add(typingctx, counter, index, value):
     """counter[index] += value as one atomic operation (sequentially consistent); returns the
     value before. ``counter`` a contiguous int64 array, shared between threads."""
-    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+    if not _is_counter(counter):
         return None
-    sig = types.int64(counter, types.intp, types.int64)
 
     def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
+        ptr = _counter_item(context, builder, signature, args)
         return builder.atomic_rmw("add", ptr, args[2], "seq_cst")
 
-    return sig, codegen
+    return types.int64(counter, types.intp, types.int64), codegen
 
 
 @intrinsic
 def _atomic_load(typingctx, counter, index):
     """counter[index] read as one atomic operation (acquire: what the thread that wrote it had
     written before is visible), so that a loop reading it sees another thread's writes."""
-    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+    if not _is_counter(counter):
         return None
-    sig = types.int64(counter, types.intp)
 
     def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
-        return builder.load_atomic(ptr, "acquire", 8)
+        return builder.load_atomic(_counter_item(context, builder, signature, args), "acquire", 8)
 
-    return sig, codegen
+    return types.int64(counter, types.intp), codegen
 
 
 @numba.njit(cache=True, inline="always")
@@ -383,9 +388,10 @@ def _in_parallel(kernel, m: int, per_part: int, args) -> None:
     each. Each thread claims runs of positions from ``counter`` (:func:`_claim`: a share of what
     is left, down to single positions) until none is left, so the work is balanced whatever the
     rows cost and however late a worker starts (a worker woken from its queue starts tens of
-    microseconds after this thread); which thread runs a row does not change its result. This thread then waits until every position is finished.
-    The kernels release the GIL; idle workers wait on a queue instead of spinning, so a busy
-    machine does not stall every call (numba's OpenMP pool spins between parallel regions).
+    microseconds after this thread); which thread runs a row does not change its result. This
+    thread then waits until every position is finished. The kernels release the GIL; idle workers
+    wait on a queue instead of spinning, so a busy machine does not stall every call (numba's
+    OpenMP pool spins between parallel regions).
     """
     parts = max(1, min(numba.config.NUMBA_NUM_THREADS, m // per_part))
     counter = _counter(parts)

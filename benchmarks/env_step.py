@@ -56,6 +56,13 @@ def paired_rounds(runs, repeats: int) -> list[tuple[float, ...]]:
     return [tuple(run() for run in runs) for _ in range(repeats)]
 
 
+def spread(values, fmt: str = ",.0f", unit: str = "") -> str:
+    """The median of ``values`` and their range, as "median (lowest-highest)", each formatted with
+    ``fmt`` and followed by ``unit``."""
+    lo, mid, hi = (format(f(values), fmt) + unit for f in (min, statistics.median, max))
+    return f"{mid} ({lo}-{hi})"
+
+
 def reset_time(env, resets: int, repeats: int) -> float:
     """Median seconds per ``env.reset()`` (the orbit-determination arc included)."""
     env.reset(seed=0)
@@ -174,9 +181,7 @@ def main(argv=None) -> None:
         record(f"{label} vector x{args.num_envs} env-steps/s", vec, "env-steps/s")
         record(f"{label} single / Pendulum-v1", single_x, "x")
         record(f"{label} vector x{args.num_envs} / Pendulum-v1", vec_x, "x")
-        print(f"Pendulum-v1 (yardstick), beside {label}: "
-              f"{statistics.median(r[0] for r in runs):12,.0f} steps/s "
-              f"({min(r[0] for r in runs):,.0f}-{max(r[0] for r in runs):,.0f})")  # fmt: skip
+        print(f"Pendulum-v1 (yardstick), beside {label}: {spread([r[0] for r in runs])} steps/s")
         print(
             f"{label} single env:  {single:12,.0f} steps/s  ({single_x:.2f}x Pendulum; "
             "target >= 20,000)"
@@ -192,21 +197,16 @@ def main(argv=None) -> None:
             timed = partial(vector_rate, venv, segment, 1)
             pairs = paired_rounds((timed, partial(on_threads, 1, timed)), 4 * args.repeats)
             ratios = [a / b for a, b in pairs]
-            one = statistics.median(b for _, b in pairs)
-            record(
-                f"{label} vector x{args.num_envs} {threads} threads / one",
-                statistics.median(ratios),
-                "x",
-            )
-            print(f"{label} vector x{args.num_envs} on one thread: {one:12,.0f} env-steps/s "
-                  f"({min(b for _, b in pairs):,.0f}-{max(b for _, b in pairs):,.0f}); "
-                  f"{threads} threads give {statistics.median(ratios):.2f}x "
-                  f"({min(ratios):.2f}-{max(ratios):.2f}x over {len(pairs)} segments of "
-                  f"{segment} steps in turn)")  # fmt: skip
+            record(f"{label} vector x{args.num_envs} {threads} threads / one",
+                   statistics.median(ratios), "x")  # fmt: skip
+            print(f"{label} vector x{args.num_envs} on one thread: "
+                  f"{spread([b for _, b in pairs])} env-steps/s; {threads} threads give "
+                  f"{spread(ratios, '.2f', 'x')} over {len(pairs)} segments of {segment} steps "
+                  "in turn")  # fmt: skip
             if model == models[0]:
                 loop = machine_scaling()
-                print(f"a vectorised arithmetic loop: 2 threads give {statistics.median(loop):.2f}x "
-                      f"one ({min(loop):.2f}-{max(loop):.2f}x over {len(loop)} rounds)")  # fmt: skip
+                print(f"a vectorised arithmetic loop: 2 threads give {spread(loop, '.2f', 'x')} "
+                      f"over {len(loop)} rounds")  # fmt: skip
     if args.bounds:  # the pipeline's parts switched off, one after the other
         for label, kw in BOUNDS.items():
             venv = make_vector(args, **kw)

@@ -7,8 +7,11 @@ observations) flies as an :class:`SB3Policy`, which exports its actor to the sam
 it needs the ``rl`` extra). A residual network (trained by ``lunar-gym train --residual BASE``)
 carries its base's spec: :func:`controllers.specs.make_policy` builds the base and composes the two
 (:class:`controllers.residual.ResidualPolicy`), so the functions here return the residual's settings
-beside the network rather than building policies themselves. The shipped policies are listed in
-``controllers/policies/manifest.json`` (:func:`shipped_file`).
+beside the network rather than building policies themselves. A network trained on more than the
+env's observation (the Floquet coordinates, the last frames: its ``observation`` metadata,
+:mod:`controllers.observations`) is flown through :func:`compose`, which makes the same input in
+numpy. The shipped policies are listed in ``controllers/policies/manifest.json``
+(:func:`shipped_file`).
 """
 
 from __future__ import annotations
@@ -21,12 +24,18 @@ import numpy as np
 
 from controllers import mlp
 from controllers.hyperparams import HYPERPARAMS
+from controllers.observations import (
+    FloquetCoordinates,
+    StackedPolicy,
+    check_observation,
+)
 from controllers.residual import ResidualPolicy
 from lunar_gym.validation import check_choice
 
 __all__ = [
     "ALGOS", "POLICIES_DIR", "NetworkPolicy", "SB3Policy", "algo_class", "check_spaces",
-    "normaliser_path", "read_network", "residual_of", "shipped_file",
+    "compose", "input_size", "normaliser_path", "observation_of", "read_network", "residual_of",
+    "shipped_file",
 ]  # fmt: skip
 
 #: The Stable-Baselines3 algorithms the trainer uses and the checkpoints this module reads: those
@@ -76,15 +85,65 @@ class NetworkPolicy:
         """Stateless."""
 
 
+def input_size(n_obs: int, residual, observation) -> int:
+    """A learner's input size for an env of ``n_obs`` observation entries: one frame is the
+    observation, the Floquet entries (``observation["floquet"]``) and a residual's base action,
+    times ``observation["frames"]``."""
+    o = check_observation(observation)
+    one = n_obs + (FloquetCoordinates.size if o["floquet"] else 0) + (3 if residual else 0)
+    return o["frames"] * one
+
+
 def read_network(path, env) -> tuple[NetworkPolicy, dict | None]:
-    """The network saved at ``path`` (.npz) as a policy for ``env``, and its residual settings
-    (``{"base": spec, "scale": s}``; None for a policy of its own). A residual network's inputs
-    are the observation and its base's action."""
+    """The network saved at ``path`` (.npz) as a policy of its inputs, and its residual settings
+    (``{"base": spec, "scale": s}``; None for a policy of its own); a ValueError unless its
+    inputs are those it would see on ``env`` (:func:`input_size`). :func:`compose` makes the
+    policy of ``env``'s observation."""
     net = mlp.load(path)
     residual = net.metadata.get("residual")
-    check_spaces(env, (net.n_inputs - (3 if residual else 0),), (net.n_outputs,),
-                 f"network {path}")  # fmt: skip
+    observation = check_observation(net.metadata.get("observation"))
+    n_env = net.n_inputs // observation["frames"]
+    n_env -= (3 if residual else 0) + (FloquetCoordinates.size if observation["floquet"] else 0)
+    check_spaces(env, (n_env,), (net.n_outputs,), f"network {path}")
+    if input_size(n_env, residual, observation) != net.n_inputs:
+        raise ValueError(f"network {path}: {net.n_inputs} inputs do not fit {observation}")
     return NetworkPolicy(net), residual
+
+
+def compose(policy, env, residual=None, observation=None, base=None):
+    """The policy of ``env``'s observation made of a learner ``policy`` of its inputs: the Floquet
+    entries computed from the observation and the frames stacked when ``observation`` says so
+    (:mod:`controllers.observations`), added as a correction to ``base`` when ``residual``
+    (``{"base": spec, "scale": s}``; ``base`` the policy that spec names). With neither, the
+    learner itself, as before."""
+    o = check_observation(observation)
+    features = FloquetCoordinates(env) if o["floquet"] else None
+    if o["frames"] > 1:
+        policy = StackedPolicy(policy, o["frames"])
+    if residual:
+        if base is None:
+            raise ValueError(f"a correction of {residual['base']!r} needs its base policy")
+        return ResidualPolicy(base, policy, residual["scale"], features)
+    if features is None and o["frames"] == 1:
+        return policy
+    return _Augmented(policy, features)
+
+
+class _Augmented:
+    """A policy of the env's observation with ``features`` appended (None: none), for a learner
+    of its own trained on :class:`controllers.observations.FloquetObservation`."""
+
+    def __init__(self, policy, features):
+        self.policy, self.features = policy, features
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        x = np.asarray(observation, dtype=np.float32)
+        if self.features is not None:
+            x = np.concatenate([x, self.features(observation)], axis=-1)
+        return self.policy.predict(x, episode_start=episode_start)[0], state
+
+    def reset(self) -> None:
+        self.policy.reset()
 
 
 def shipped_file(env, kind: str = "scratch") -> Path:
@@ -112,6 +171,14 @@ def residual_of(checkpoint: Path) -> dict | None:
     if not run.exists():
         return None
     return json.loads(run.read_text()).get("residual")
+
+
+def observation_of(checkpoint: Path) -> dict:
+    """The learner-observation settings of the run a checkpoint belongs to (its run.json;
+    :func:`controllers.observations.check_observation`'s dict, plain without one)."""
+    run = checkpoint.with_name("run.json")
+    value = json.loads(run.read_text()).get("observation") if run.exists() else None
+    return check_observation(value)
 
 
 class SB3Policy:
@@ -148,16 +215,17 @@ class SB3Policy:
             rms, clip = vn.obs_rms, vn.clip_obs
         self.network = mlp.from_sb3(self.model, rms, clip if clip is not None else np.inf)
         self.residual = residual_of(path)
-        n_obs = self.model.observation_space.shape[0] - (3 if self.residual else 0)
+        self.observation = observation_of(path)
+        o = self.observation
+        n_obs = int(np.prod(self.model.observation_space.shape)) // o["frames"]
+        n_obs -= (3 if self.residual else 0) + (FloquetCoordinates.size if o["floquet"] else 0)
         check_spaces(env, (n_obs,), self.model.action_space.shape, f"checkpoint {path}")
-        self._policy = NetworkPolicy(self.network)
-        if self.residual:
-            if base is None:
-                raise ValueError(
-                    f"{path} is a correction of {self.residual['base']!r}: pass that policy as "
-                    "base, or build both with controllers.specs.make_policy(path, env)"
-                )
-            self._policy = ResidualPolicy(base, self._policy, self.residual["scale"])
+        if self.residual and base is None:
+            raise ValueError(
+                f"{path} is a correction of {self.residual['base']!r}: pass that policy as "
+                "base, or build both with controllers.specs.make_policy(path, env)"
+            )
+        self._policy = compose(NetworkPolicy(self.network), env, self.residual, o, base)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         return self._policy.predict(observation, state, episode_start, deterministic)

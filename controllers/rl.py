@@ -10,7 +10,11 @@ Training (:func:`train`)
 ``algo`` is ``ppo``, ``sac`` or ``td3`` with the defaults of :mod:`controllers.hyperparams` for the
 env (``algo_kwargs`` override them; unknown names fail at once). ``residual`` names a base policy
 (see :mod:`controllers.specs`, e.g. ``nmpc:fixed_chi``): the agent then learns a correction to it
-(:mod:`controllers.residual`). Training stops after ``steps`` env steps in total or ``minutes`` of
+(:mod:`controllers.residual`; ``floquet`` for a correction of Floquet-mode control). ``observation``
+adds to what the learner sees (:mod:`controllers.observations`): ``{"floquet": True}`` the
+deviation's Floquet coordinates, ``{"frames": K}`` its last K observations (Gymnasium's
+``FrameStackObservation``); the exported network records it, and flies with the same input
+(:func:`controllers.learned.compose`). Training stops after ``steps`` env steps in total or ``minutes`` of
 wall time in this run, whichever comes first. Every ``eval_freq`` steps the current policy flies
 ``eval_episodes`` episodes on held-out seeds (``EVAL_SEED0 + i``, never used in training) through
 :func:`lunar_gym.experiments.evaluate_policy`; a row goes to ``OUT/evaluations.csv`` (env steps,
@@ -52,8 +56,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from controllers import mlp
 from controllers.hyperparams import hyperparams
-from controllers.learned import NetworkPolicy, algo_class, normaliser_path
-from controllers.residual import DEFAULT_SCALE, ResidualPolicy, ResidualWrapper
+from controllers.learned import NetworkPolicy, algo_class, compose, normaliser_path
+from controllers.observations import FloquetCoordinates, FloquetObservation, check_observation
+from controllers.residual import DEFAULT_SCALE, ResidualWrapper
 from lunar_gym.envs import resolve_env_id
 from lunar_gym.experiments import evaluate_policy
 from lunar_gym.validation import (
@@ -88,21 +93,31 @@ def _check_algo_kwargs(algo: str, kwargs: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------------- training
-def _make_env(env_id, env_kwargs, residual):
+def _make_env(env_id, env_kwargs, residual, observation=None):
+    """The env a learner trains on: the residual wrapper (with the Floquet entries as its
+    features) or the Floquet entries appended, then the last frames stacked, as ``observation``
+    says."""
     import gymnasium as gym
 
+    o = check_observation(observation)
     env = gym.make(env_id, **env_kwargs)
+    features = FloquetCoordinates(env) if o["floquet"] else None
     if residual is not None:
         from controllers.specs import make_policy
 
-        env = ResidualWrapper(env, make_policy(residual["base"], env), residual["scale"])
+        base = make_policy(residual["base"], env)
+        env = ResidualWrapper(env, base, residual["scale"], features)
+    elif features is not None:
+        env = FloquetObservation(env, features)
+    if o["frames"] > 1:
+        env = gym.wrappers.FrameStackObservation(env, o["frames"])
     return env
 
 
-def _vec_env(env_id, n, seed, env_kwargs, residual):
+def _vec_env(env_id, n, seed, env_kwargs, residual, observation=None):
     def make(i):
         def thunk():
-            env = Monitor(_make_env(env_id, env_kwargs, residual))
+            env = Monitor(_make_env(env_id, env_kwargs, residual, observation))
             env.reset(seed=seed + i)
             return env
 
@@ -148,6 +163,10 @@ class TrainSettings:
         A base policy (a spec of :mod:`controllers.specs`, ``nmpc:fixed_chi``...): learn a
         correction of it, ``residual_scale`` times the env's impulse limit at most (default
         :data:`controllers.residual.DEFAULT_SCALE`).
+    observation : dict, optional
+        What the learner sees besides the env's observation
+        (:func:`controllers.observations.check_observation`: ``{"floquet": True, "frames": 4}``;
+        None: the env's observation alone).
     eval_episodes, eval_freq, save_freq : int
         Evaluation episodes (10), and the env steps between evaluations (5,000) and between saves
         of ``last.zip`` (20,000).
@@ -169,6 +188,7 @@ class TrainSettings:
     algo_kwargs: dict | None = None
     residual: str | None = None
     residual_scale: float = DEFAULT_SCALE
+    observation: dict | None = None
     eval_episodes: int = 10
     eval_freq: int = 5_000
     save_freq: int = 20_000
@@ -194,6 +214,7 @@ class TrainSettings:
         put("env_kwargs", dict(self.env_kwargs or {}))
         put("algo_kwargs", dict(self.algo_kwargs or {}))
         put("residual_scale", check_number(self.residual_scale, "residual_scale", 0, lo_open=True))
+        put("observation", check_observation(self.observation))
         for name in ("normalize", "progress"):
             if getattr(self, name) is not None:
                 put(name, check_flag(getattr(self, name), name))
@@ -235,11 +256,11 @@ def train(algo: str, env_id: str, out, settings: TrainSettings | None = None, **
     torch.set_num_threads(s.threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    venv = _vec_env(env_id, n_envs, s.seed, s.env_kwargs, residual)
+    venv = _vec_env(env_id, n_envs, s.seed, s.env_kwargs, residual, s.observation)
     run_path = out / "run.json"
     history = json.loads(run_path.read_text()) if run_path.exists() else {}
     if (out / "last.zip").exists():
-        _check_resumable(out, history, algo, env_id, s.env_kwargs, residual)
+        _check_resumable(out, history, algo, env_id, s.env_kwargs, residual, s.observation)
         model, venv = _resume(cls, out, venv, s.tensorboard)
         log.info("resuming %s from %s at %d steps", algo, out / "last.zip", model.num_timesteps)
     else:
@@ -247,7 +268,7 @@ def train(algo: str, env_id: str, out, settings: TrainSettings | None = None, **
     history.update({
         "algo": algo, "env": env_id, "env_kwargs": s.env_kwargs, "algo_kwargs": algo_kwargs,
         "n_envs": n_envs, "seed": s.seed, "residual": residual, "eval_seed0": EVAL_SEED0,
-        "eval_episodes": s.eval_episodes,
+        "eval_episodes": s.eval_episodes, "observation": s.observation,
     })  # fmt: skip
     loop = EvaluationCallback(
         eval_env, out, venv, base=base, residual=residual, eval_episodes=s.eval_episodes,
@@ -255,6 +276,7 @@ def train(algo: str, env_id: str, out, settings: TrainSettings | None = None, **
         earlier_wall_s=float(history.get("wall_s", 0.0)),
         best=tuple(history.get("best", (-1.0, -math.inf))),
         metadata={"env": env_id, "env_kwargs": s.env_kwargs, "seed": s.seed},
+        observation=s.observation,
     )  # fmt: skip
     loop.init_callback(model)
     target = s.steps if s.steps is not None else 10**12
@@ -288,12 +310,15 @@ def _evaluation_env(env_id: str, s: TrainSettings):
     return eval_env, {"base": s.residual, "scale": s.residual_scale}, base
 
 
-def _check_resumable(out: Path, history: dict, algo, env_id, env_kwargs, residual) -> None:
-    """Fail unless the run in ``out`` is one of the same algorithm, residual, env and env
-    arguments: the best checkpoint is the one of the highest return, and returns measured with
-    other env arguments (another reward, say) are not comparable with this run's."""
+def _check_resumable(out: Path, history: dict, algo, env_id, env_kwargs, residual,
+                     observation=None) -> None:  # fmt: skip
+    """Fail unless the run in ``out`` is one of the same algorithm, residual, learner observation,
+    env and env arguments: the best checkpoint is the one of the highest return, and returns
+    measured with other env arguments (another reward, say) are not comparable with this run's."""
     if history.get("algo") not in (None, algo) or history.get("residual") != residual:
         raise ValueError(f"{out} holds a run of another algorithm or residual; pick a new --out")
+    if check_observation(history.get("observation")) != check_observation(observation):
+        raise ValueError(f"{out} holds a run with another learner observation; pick a new --out")
     if "env" in history and (
         history["env"] != env_id or history.get("env_kwargs") != json.loads(json.dumps(env_kwargs))
     ):
@@ -367,12 +392,16 @@ class EvaluationCallback(BaseCallback):
     metadata : dict
         What the exported networks record besides their steps and ``residual`` (the env, its
         arguments, the seed).
+    observation : dict, optional
+        The learner's observation settings (:func:`controllers.observations.check_observation`),
+        recorded in the exported networks and used to fly them.
     """
 
     def __init__(self, eval_env, out: Path, venv, *, base=None, residual: dict | None = None,
                  eval_episodes: int = 10, eval_freq: int = 5_000, save_freq: int = 20_000,
                  minutes: float | None = None, earlier_wall_s: float = 0.0,
-                 best: tuple = (-1.0, -math.inf), metadata: dict | None = None):  # fmt: skip
+                 best: tuple = (-1.0, -math.inf), metadata: dict | None = None,
+                 observation: dict | None = None):  # fmt: skip
         super().__init__()
         self.eval_env, self.out, self.venv = eval_env, Path(out), venv
         self.base, self.residual = base, residual
@@ -380,6 +409,7 @@ class EvaluationCallback(BaseCallback):
         self.minutes = minutes
         self.best = best
         self.metadata = dict(metadata or {})
+        self.observation = check_observation(observation)
         self.wall0, self.t0 = earlier_wall_s, time.perf_counter()
         #: The env steps at the last evaluation (-1: none yet).
         self.last_eval = -1
@@ -407,14 +437,15 @@ class EvaluationCallback(BaseCallback):
         rms = self.venv.obs_rms if norm else None
         clip = self.venv.clip_obs if norm else np.inf
         meta = {**self.metadata, "steps": int(self.model.num_timesteps), "residual": self.residual}
+        if self.observation != check_observation(None):  # plain networks keep their old metadata
+            meta["observation"] = self.observation
         return mlp.from_sb3(self.model, rms, clip, **meta)
 
     def evaluate(self) -> dict:
         """Evaluate the current policy (see the class docstring); returns its row."""
         net = self.network()
-        policy = NetworkPolicy(net)
-        if self.residual is not None:
-            policy = ResidualPolicy(self.base, policy, self.residual["scale"])
+        policy = compose(NetworkPolicy(net), self.eval_env, self.residual, self.observation,
+                         self.base)  # fmt: skip
         seeds = range(EVAL_SEED0, EVAL_SEED0 + self.eval_episodes)
         row, _ = evaluate_policy(self.eval_env, policy, seeds)
         steps = int(self.model.num_timesteps)

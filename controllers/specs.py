@@ -22,7 +22,9 @@ The command line, the trainer (a residual policy's base) and evaluation all buil
     ``reference="baseline"``, such as ``GatewayNRHO-v0``);
 ``pretrained`` / ``pretrained:residual``
     the policy shipped for the env (:func:`controllers.learned.shipped_file`): the best one
-    trained from scratch, or the residual one on the NMPC;
+    trained from scratch, or the best residual one (a correction of the NMPC or of Floquet-mode
+    control, as its manifest entry says), with the observation it was trained on (the Floquet
+    entries, the last frames: :func:`controllers.learned.compose`);
 ``PATH.npz``
     a network saved by the trainer or by distillation (:class:`controllers.learned.NetworkPolicy`);
 ``PATH.zip``
@@ -45,7 +47,6 @@ from pathlib import Path
 from controllers import learned
 from controllers.base import ZeroPolicy
 from controllers.nmpc import STRATEGIES, FamilyNMPC  # (CasADi: imported when an NMPC is built)
-from controllers.residual import ResidualPolicy
 from lunar_gym.validation import ParameterError
 
 __all__ = ["make_policy", "controller_names", "policy_forms", "NAMED", "STRATEGIES"]
@@ -100,9 +101,9 @@ def make_policy(spec: str, env, **nmpc):
         path = learned.shipped_file(env, "residual" if spec.endswith("residual") else "scratch")
     if path.suffix == ".npz":
         policy, residual = learned.read_network(path, env)
-        if residual:
-            return ResidualPolicy(make_policy(residual["base"], env), policy, residual["scale"])
-        return policy
+        base = make_policy(residual["base"], env) if residual else None
+        observation = policy.network.metadata.get("observation")
+        return learned.compose(policy, env, residual, observation, base)
     if path.suffix == ".zip":
         residual = learned.residual_of(path) if path.exists() else None
         base = make_policy(residual["base"], env) if residual else None

@@ -29,7 +29,8 @@ Subcommands
 ``nav --env ID --revs N [--seed S] --out DIR``
     The NMPC with the EKF: ``DIR/nav.png`` (truth and estimate, delta chi, dV, errors and 3 sigma).
 ``train --algo ppo|sac|td3 --env ID (--steps N | --minutes M) --out DIR [--residual BASE] ...``
-    (also ``--env-arg K=V``, ``--algo-arg K=V``, ``--n-envs K``, ``--seed S``)
+    (also ``--env-arg K=V``, ``--algo-arg K=V``, ``--n-envs K``, ``--seed S``,
+    ``--floquet-observation``, ``--frames K``)
     A Stable-Baselines3 agent (the ``rl`` extra), from scratch or as a correction of a base policy:
     ``DIR/best.npz`` (the network), ``DIR/best.zip``, ``DIR/last.zip``, ``DIR/evaluations.csv``
     (held-out evaluations against steps and wall time); resumable.
@@ -95,6 +96,7 @@ FLAGS = {
     "algo_arg": "--algo-arg", "residual_scale": "--residual-scale", "residual": "--residual",
     "eval_episodes": "--eval-episodes", "eval_freq": "--eval-freq", "threads": "--threads",
     "policy": "--policy", "algo": "--algo", "chi_km": "--chi-km", "versions": "--versions",
+    "frames": "--frames",
 }  # fmt: skip
 
 
@@ -535,6 +537,7 @@ def _cmd_train(args) -> int:
         algo_kwargs=_key_values(args.algo_arg, "algo_arg"), residual=args.residual,
         residual_scale=args.residual_scale, eval_episodes=args.eval_episodes,
         eval_freq=args.eval_freq, threads=args.threads, tensorboard=args.tensorboard,
+        observation={"floquet": args.floquet_observation, "frames": args.frames},
     )  # fmt: skip
     last = read_evaluations(out / "evaluations.csv")[-1]
     print(f"{args.algo}{' (residual on ' + args.residual + ')' if args.residual else ''} on {args.env}: "
@@ -847,6 +850,10 @@ def _add_train(sub) -> None:
                     help="learn a correction of this policy (e.g. nmpc:fixed_chi)")  # fmt: skip
     tr.add_argument("--residual-scale", type=float, default=DEFAULT_SCALE,
                     help=f"the correction's reach, in units of dv_max_mps ({DEFAULT_SCALE:g})")  # fmt: skip
+    tr.add_argument("--floquet-observation", action="store_true",
+                    help="the learner also sees the deviation's Floquet coordinates")  # fmt: skip
+    tr.add_argument("--frames", type=int, default=1,
+                    help="the learner sees its last K observations (1: memoryless)")  # fmt: skip
     tr.add_argument("--eval-episodes", type=int, default=10, help="held-out episodes (10)")
     tr.add_argument("--eval-freq", type=int, default=5_000, help="steps between evaluations")
     tr.add_argument("--threads", type=int, default=1, help="torch threads (1)")

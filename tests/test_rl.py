@@ -15,7 +15,7 @@ pytest.importorskip("torch")
 import lunar_gym  # noqa: F401,E402
 from controllers.learned import SB3Policy  # noqa: E402
 from controllers.mlp import from_sb3  # noqa: E402
-from controllers.residual import ResidualPolicy, ResidualWrapper  # noqa: E402
+from controllers.residual import ResidualPolicy, ResidualWrapper, combine  # noqa: E402
 from controllers.rl import distill, read_evaluations, train  # noqa: E402
 from controllers.specs import make_policy  # noqa: E402
 from lunar_gym.cli import _factory, main  # noqa: E402
@@ -115,6 +115,97 @@ def test_a_zero_correction_flies_the_base_bit_for_bit():
         states.append(info["true_state"])
         done = term or trunc
     assert np.array_equal(np.array(states), plain.truth)
+
+
+class _Zero:
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.zeros(np.shape(obs)[:-1] + (3,), np.float32), state
+
+    def reset(self):
+        pass
+
+
+def test_a_zero_correction_of_floquet_control_with_its_coordinates_flies_it_bit_for_bit():
+    from controllers.observations import FloquetCoordinates, StackedPolicy
+
+    env = gym.make(ENV, **FAST)
+    plain = rollout(env, make_policy("floquet", env), seed=5)
+    assert plain.impulses_mps.any()  # it fires
+    features = FloquetCoordinates(env)
+    combined = ResidualPolicy(make_policy("floquet", env), StackedPolicy(_Zero(), 3), 0.25,
+                              features)  # fmt: skip
+    again = rollout(env, combined, seed=5)
+    assert np.array_equal(plain.truth, again.truth)
+    assert np.array_equal(plain.impulses_mps, again.impulses_mps)
+    wrapped = ResidualWrapper(gym.make(ENV, **FAST), make_policy("floquet", env), 0.25, features)
+    obs, info = wrapped.reset(seed=5)
+    assert obs.shape == (19 + 9 + 3,) and np.array_equal(obs[-3:], info["base_action"])
+    states, done = [info["true_state"]], False
+    while not done:
+        obs, _, term, trunc, info = wrapped.step(np.zeros(3, np.float32))
+        states.append(info["true_state"])
+        done = term or trunc
+    assert np.array_equal(np.array(states), plain.truth)
+
+
+def test_the_floquet_entries_are_floquet_controls_coordinates():
+    from controllers.observations import FLOQUET_ENTRIES, FloquetCoordinates, learner_layout
+
+    env = gym.make(ENV, **FAST)
+    u = env.unwrapped
+    control = make_policy("floquet,centre_fraction=100", env)  # no separate centre impulse
+    features = FloquetCoordinates(env)
+    lay = learner_layout(u.observation_layout, True, True)
+    assert list(lay)[-len(FLOQUET_ENTRIES) - 1:] == [e[0] for e in FLOQUET_ENTRIES] + ["base_action"]
+    assert lay["position"] == u.observation_layout["position"] and lay["base_action"].stop == 31
+    obs, _ = env.reset(seed=2)
+    for _ in range(6):
+        f = features(obs)
+        action, _ = control.predict(obs)
+        info = control.last_info[0]
+        at = {name: f[sl.start - 19: sl.stop - 19] for name, sl in lay.items() if sl.start >= 19
+              and name != "base_action"}  # fmt: skip
+        assert np.isclose(at["floquet_unstable"][0] * u.config.dv_max_mps, info["beta_mps"],
+                          rtol=1e-5, atol=1e-9)  # fmt: skip
+        assert np.isclose(at["floquet_centre_distance"][0] * u.config.tube_radius_km,
+                          info["rest_km"], rtol=1e-5)  # fmt: skip
+        assert 0.0 < at["floquet_lever"][0] <= 1.0 + 1e-9
+        assert features(np.stack([obs, obs])).shape == (2, 9)
+        obs, *_ = env.step(action)
+
+
+def test_a_learner_with_floquet_entries_and_frames_flies_in_numpy_as_it_trained(tmp_path):
+    """A residual PPO on Floquet-mode control seeing the Floquet entries and 3 frames: its numpy
+    network, composed from the plain env's observations, acts as the torch model on the wrapped
+    env; the .npz and the .zip load through make_policy; a resume must keep the observation."""
+    from controllers.observations import StackedPolicy
+    from controllers.rl import _make_env
+
+    out = tmp_path / "fs"
+    observation = {"floquet": True, "frames": 3}
+    model = train("ppo", ENV, out, steps=64, n_envs=1, eval_freq=64, eval_episodes=1,
+                  progress=False, env_kwargs=FAST, residual="floquet", observation=observation,
+                  algo_kwargs={"n_steps": 32, "batch_size": 32})  # fmt: skip
+    run = json.loads((out / "run.json").read_text())
+    assert run["observation"] == observation and run["residual"]["base"] == "floquet"
+    env = gym.make(ENV, **FAST)
+    policy = make_policy(str(out / "best.npz"), env)
+    assert isinstance(policy, ResidualPolicy) and isinstance(policy.correction, StackedPolicy)
+    assert isinstance(make_policy(str(out / "best.zip"), env), SB3Policy)
+    trained = _make_env(ENV, FAST, run["residual"], observation)
+    x, info = trained.reset(seed=9)
+    obs, _ = env.reset(seed=9)
+    policy.reset()
+    for k in range(8):
+        want, _ = model.predict(x, deterministic=True)
+        applied = combine(info["base_action"], want, 0.25)  # what the wrapper applies
+        got, _ = policy.predict(obs, episode_start=np.array([k == 0]))
+        assert np.allclose(got, applied, atol=2e-6)
+        x, _, _, _, info = trained.step(want)
+        obs, *_ = env.step(applied)
+    with pytest.raises(ValueError, match="learner observation"):
+        train("ppo", ENV, out, steps=128, n_envs=1, progress=False, env_kwargs=FAST,
+              residual="floquet", observation={"floquet": True})  # fmt: skip
 
 
 def test_residual_training_and_its_network_bring_their_base(tmp_path):
@@ -249,9 +340,9 @@ def test_the_shipped_policies_load_and_fly(env_id, tmp_path):
     action, _ = residual.predict(obs)
     assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
     out = tmp_path / "eval.json"
+    specs = ["pretrained", "pretrained:residual", "nmpc:fixed_chi", "floquet"]
     assert main(["evaluate", "--env", env_id, "--episodes", "1", "--seed", "1000", "--revs", "0.5",
-                 "--policy", "pretrained", "--policy", "pretrained:residual", "--json",
-                 str(out)]) == 0  # fmt: skip
+                 *[a for p in specs for a in ("--policy", p)], "--json", str(out)]) == 0  # fmt: skip
     rows = json.loads(out.read_text())
-    assert [row["policy"] for row in rows] == ["pretrained", "pretrained:residual"]
+    assert [row["policy"] for row in rows] == specs
     assert len({frozenset(row) for row in rows}) == 1

@@ -1,7 +1,7 @@
 #!/bin/bash
 # The commands that made every figure and data file in docs/figures (run from the repository root,
 # with the package installed: pip install -e ".[rl]"). Each stage can run alone:
-#   docs/figures/make.sh families|fuel|montecarlo|sweeps|compare|nav|chi|presets|tradeoff|training|ship|learned|xac|gateway|gateway_srp_error|gateway_tradeoff|bicircular|bicircular_tradeoff|filter_model|gateway_operations|floor
+#   docs/figures/make.sh families|fuel|montecarlo|sweeps|compare|nav|chi|presets|tradeoff|training|ship|learned|xac|gateway|gateway_srp_error|gateway_tradeoff|bicircular|bicircular_tradeoff|filter_model|gateway_operations|floor|learned_floquet
 # x-axis-crossing control as flown is `xac` since issue 29; the stages made before it with the
 # crossings fit (xac, gateway, gateway_srp_error, gateway_tradeoff, bicircular,
 # bicircular_tradeoff) name that one, `xac_fit`, which gives their bits.
@@ -341,4 +341,63 @@ if want floor; then
     cp "$R/learned_floor_$e/tradeoff.json" "$F/tradeoff_floor_$e.json"
     cp "$R/learned_floor_$e/tradeoff.png" "$F/tradeoff_$e.png"
   done
+fi
+if want learned_floquet; then
+  # issue 30: residual PPO on Floquet-mode control (deadband 0.04 m/s), the learner seeing the
+  # deviation's Floquet coordinates (--floquet-observation) with and without memory (--frames 4),
+  # and without them, on L2Halo-v0; the best method on L2NRHO-v0 and L1Lyapunov-v0 (docs/learned.md
+  # says what ran and what was cut). The reward weighs fuel against distance near the slope of
+  # Floquet-mode control's curve (distance_scale_km=50, dv_scale_mps=0.1). One training at a time
+  # unless the machine is idle (2 cores, shared): the budgets are wall clock, the steps reached
+  # are in learned_runs.json. Then every run's best network on the held-out seeds 1000-1019
+  # against the NMPC's and Floquet-mode control's curves (floquet_*.json of the floor stage, the
+  # same env and seeds; on L2NRHO-v0 made here) and the floor, the learning curves, and the
+  # shipped policies (see ship below).
+  RW=(--env-arg distance_scale_km=50 --env-arg dv_scale_mps=0.1)
+  FQ=(--residual floquet --floquet-observation)
+  RUNS_FQ=()
+  for s in 0 1 2; do
+    lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s "${FQ[@]}" \
+      "${RW[@]}" --out "$R/resfq_L2Halo_s$s"
+    lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s "${FQ[@]}" \
+      --frames 4 "${RW[@]}" --out "$R/resfs_L2Halo_s$s"
+    RUNS_FQ+=("$R/resfq_L2Halo_s$s" "$R/resfs_L2Halo_s$s")
+  done
+  lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed 0 --residual floquet \
+    "${RW[@]}" --out "$R/resf_L2Halo_s0"
+  lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 30 --seed 0 "${FQ[@]}" \
+    "${RW[@]}" --out "$R/resfq30_L2Halo_s0"
+  lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 30 --seed 0 "${FQ[@]}" \
+    --frames 4 "${RW[@]}" --out "$R/resfs30_L2Halo_s0"
+  for e in L2NRHO L1Lyapunov; do
+    lunar-gym train --algo ppo --env "lunar_gym/$e-v0" --minutes 10 --seed 0 "${FQ[@]}" \
+      "${RW[@]}" --out "$R/resfq_${e}_s0"
+  done
+  lunar-gym tradeoff --env lunar_gym/L2NRHO-v0 --episodes 20 --seed 1000 --r 0.01,0.03,0.1,0.3,1,3 \
+    --floquet-sweep deadband_mps=0.02,0.03,0.04,0.05,0.06 --out "$R/curves_L2NRHO"
+  cp "$R/curves_L2NRHO/tradeoff.json" "$F/learned_curves_L2NRHO.json"
+  python docs/figures/learned.py collect "$R" --out "$F/learned_runs.json"
+  for e in L2Halo L2NRHO L1Lyapunov; do
+    curves="$F/floquet_$e.json"
+    [[ $e == L2NRHO ]] && curves="$F/learned_curves_L2NRHO.json"
+    P=()
+    for run in $(python docs/figures/learned.py runs "$F/learned_runs.json" --env "$e"); do
+      P+=(--policy "$R/$run/best.npz")
+    done
+    lunar-gym tradeoff --env "lunar_gym/$e-v0" --episodes 20 --seed 1000 --strategies "" \
+      --policy floquet --policy pretrained --policy pretrained:residual "${P[@]}" --floor \
+      --with "$curves" --out "$R/learned_floquet_$e"
+    cp "$R/learned_floquet_$e/tradeoff.json" "$F/learned_floquet_$e.json"
+    cp "$R/learned_floquet_$e/tradeoff.png" "$F/learned_floquet_$e.png"
+  done
+  lunar-gym plot-training "residual PPO on Floquet, its coordinates"="$R/resfq_L2Halo_s0" \
+    "residual PPO on Floquet, its coordinates"="$R/resfq_L2Halo_s1" \
+    "residual PPO on Floquet, its coordinates"="$R/resfq_L2Halo_s2" \
+    "the same, 4 frames"="$R/resfs_L2Halo_s0" "the same, 4 frames"="$R/resfs_L2Halo_s1" \
+    "the same, 4 frames"="$R/resfs_L2Halo_s2" "residual PPO on Floquet"="$R/resf_L2Halo_s0" \
+    --reference "$F/learned_floquet_L2Halo.json" --title "L2Halo-v0, 10 minutes" \
+    --out "$F/training_floquet_L2Halo.png"
+  lunar-gym plot-training "its coordinates, 30 min"="$R/resfq30_L2Halo_s0" \
+    "4 frames, 30 min"="$R/resfs30_L2Halo_s0" --reference "$F/learned_floquet_L2Halo.json" \
+    --title "L2Halo-v0, 30 minutes" --out "$F/training_floquet30_L2Halo.png"
 fi

@@ -328,8 +328,36 @@ def _new_model(cls, venv, config: dict, algo_kwargs: dict, s: TrainSettings):
 
         sigma = check_number(built["action_noise"], "action_noise", 0, lo_open=True)
         built["action_noise"] = NormalActionNoise(np.zeros(3), np.full(3, sigma))
-    model = cls("MlpPolicy", venv, seed=s.seed, verbose=0, tensorboard_log=s.tensorboard, **built)
-    return model, venv
+    return _construct(cls, venv, built, s), venv
+
+
+def _construct(cls, venv, built: dict, s: TrainSettings):
+    """``cls("MlpPolicy", venv, **built)``. Stable-Baselines3 checks its arguments with ``assert``
+    and by failing on them (``TypeError``, ``ValueError``); when it rejects one that the user gave
+    (``s.algo_kwargs``), the error is a :class:`ParameterError` naming that argument (each given
+    argument is tried alone over the others' defaults to find it) with the algorithm's reason."""
+
+    def make(kwargs):
+        return cls("MlpPolicy", venv, seed=s.seed, verbose=0, tensorboard_log=s.tensorboard,
+                   **kwargs)  # fmt: skip
+
+    rejected = (AssertionError, TypeError, ValueError)
+    try:
+        return make(built)
+    except rejected as exc:
+        given = s.algo_kwargs
+        if isinstance(exc, ParameterError) or not given:
+            raise
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        for key in given:
+            try:
+                make({k: v for k, v in built.items() if k not in given or k == key})
+            except rejected as one:
+                why = str(one).strip().splitlines()[0] if str(one).strip() else reason
+                raise ParameterError(f"{cls.__name__} argument {key}", given[key],
+                                     f"a value {cls.__name__} accepts", detail=why) from None  # fmt: skip
+        raise ParameterError(f"{cls.__name__} arguments", given,
+                             f"values {cls.__name__} accepts together", detail=reason) from None  # fmt: skip
 
 
 class EvaluationCallback(BaseCallback):

@@ -33,14 +33,13 @@ A new controller is a class in ``controllers/`` made as ``cls(env, **kwargs)`` a
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from controllers import learned
 from controllers.base import ZeroPolicy
 from controllers.nmpc import STRATEGIES, FamilyNMPC  # (CasADi: imported when an NMPC is built)
 from controllers.residual import ResidualPolicy
-from lunar_gym.validation import ParameterError
+from lunar_gym.validation import ParameterError, parse_value
 
 __all__ = ["make_policy", "controller_names", "policy_forms", "NAMED", "STRATEGIES"]
 
@@ -103,14 +102,12 @@ def make_policy(spec: str, env, **nmpc):
 
 
 def _options(spec: str, items, form: str) -> dict:
-    """``KEY=VALUE`` items of a spec as keyword arguments (values read as JSON, else as text)."""
+    """``KEY=VALUE`` items of a spec as keyword arguments (values read as JSON, else as a Python
+    literal, else as text: :func:`lunar_gym.validation.parse_value`)."""
     kwargs = {}
     for item in items:
         key, sep, text = item.partition("=")
         if not (sep and key):
             raise ParameterError("policy", spec, f"{form} ({policy_forms()})")
-        try:
-            kwargs[key] = json.loads(text)
-        except json.JSONDecodeError:
-            kwargs[key] = text
+        kwargs[key] = parse_value(text)
     return kwargs

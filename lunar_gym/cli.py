@@ -70,6 +70,7 @@ from lunar_gym.validation import (
     check_integer,
     check_number,
     check_output_dir,
+    parse_value,
 )
 
 __all__ = ["main", "build_parser"]
@@ -341,16 +342,14 @@ def _revolutions(args) -> float:
 
 
 def _key_values(items, flag: str) -> dict:
-    """``KEY=VALUE`` items as a dict, each value read as JSON when it parses (else a string)."""
+    """``KEY=VALUE`` items as a dict, each value read as JSON, else as a Python literal (``True``,
+    ``None``), else kept as a string (:func:`lunar_gym.validation.parse_value`)."""
     kw = {}
     for item in items or []:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ParameterError(flag, item, "KEY=VALUE")
-        try:
-            kw[key] = json.loads(text)
-        except json.JSONDecodeError:
-            kw[key] = text
+        kw[key] = parse_value(text)
     return kw
 
 

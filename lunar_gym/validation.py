@@ -9,6 +9,8 @@ with :meth:`ParameterError.renamed`, so its messages speak of what the user type
 
 from __future__ import annotations
 
+import ast
+import json
 import math
 from collections.abc import Iterable
 from pathlib import Path
@@ -23,6 +25,7 @@ __all__ = [
     "check_choice",
     "check_array",
     "check_output_dir",
+    "parse_value",
 ]
 
 
@@ -154,3 +157,22 @@ def check_output_dir(value, name: str) -> Path:
     if path.exists() and not path.is_dir():
         raise ParameterError(name, str(value), "a folder (it is an existing file)")
     return path
+
+
+def parse_value(text: str):
+    """``text`` read as JSON, else as a Python literal, else ``text`` itself.
+
+    How the command line reads the values of ``KEY=VALUE`` arguments (``--env-arg``,
+    ``--algo-arg``, a policy spec's options): ``false`` and ``False``, ``null`` and ``None``,
+    ``[1, 2]`` and ``(1, 2)`` all mean what they say. The literal is read by
+    :func:`ast.literal_eval`, which evaluates no code (names, calls and operators other than a
+    number's sign and a complex number's ``+`` are refused), so ``fast`` stays the text ``"fast"``.
+    """
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        pass
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        return text

@@ -36,6 +36,7 @@ import numpy as np
 from lunar_gym import dynamics
 from lunar_gym.cache import cache_subdir
 from lunar_gym.family_model import FamilyModel, fit_submanifold, nu_angle
+from lunar_gym.orbits.correction import CorrectionError
 from lunar_gym.orbits.families import (
     FAMILY_SPECS,
     FamilySpec,
@@ -548,52 +549,243 @@ def load_members(name: str, system: CR3BPSystem | None = None, data_dir=None) ->
         return {k[len("catalogue/") :]: data[k] for k in data.files if k.startswith("catalogue/")}
 
 
-def _matches(spec, arrays, key, target, system, recorrect: bool) -> list[dict]:
-    """Members of ``arrays`` (a family's member arrays) where ``key`` equals ``target``."""
-    sign = np.sign(arrays[key] - target)
-    segments = arrays["segments"]
+class _FamilyPath:
+    """A family's members as a path along which ``key`` (``jacobi``, ``chi`` or ``period``) is
+    searched at ``system``'s mu.
 
-    def problem(i, j=None):
-        n = segments[i] if j is None else max(segments[i], segments[j])
-        return member_problem(system.mu, spec.spatial, int(n))
+    A member's key there is its stored value when the mu is the catalogue's (``recorrect`` False)
+    and it was shot in one arc; otherwise the member is first re-corrected, at that mu, on the
+    plane through it normal to the family (so that it keeps its place along the family), and its
+    key computed afresh. Members are corrected on demand and once each: the search corrects only
+    those near the target (:meth:`window`).
+    """
 
-    def u_of(prob, i):
-        return prob.unknowns(arrays["state"][i], arrays["period"][i])
+    def __init__(self, spec, arrays, key, system, recorrect: bool):
+        self.spec, self.arrays, self.key, self.system = spec, arrays, key, system
+        self.recorrect = recorrect
+        self.stored = np.asarray(arrays[key], dtype=float)
+        self.n = self.stored.size
+        self._members: dict = {}
 
-    def h(prob):
-        def value(u):
-            s = prob.state(u)
-            if key == "jacobi":
-                return dynamics.jacobi_constant(s, system.mu) - target
-            if key == "period":
-                return 2.0 * u[-1] - target
-            return chi_value(spec.chi_definition, s, 2.0 * u[-1], spec.point, system.mu) - target
+    def problem(self, *members):
+        """The correction problem of members ``members`` (the most arcs of any of them)."""
+        n = max(int(self.arrays["segments"][i]) for i in members)
+        return member_problem(self.system.mu, self.spec.spatial, n)
 
-        return value
+    def key_of(self, prob, u) -> float:
+        """The key of the member with unknowns ``u`` of ``prob``."""
+        s = prob.state(u)
+        if self.key == "jacobi":
+            return float(dynamics.jacobi_constant(s, self.system.mu))
+        if self.key == "period":
+            return 2.0 * float(u[-1])
+        spec = self.spec
+        return chi_value(spec.chi_definition, s, 2.0 * u[-1], spec.point, self.system.mu)
 
+    def member(self, i: int):
+        """(problem, unknowns, key) of member ``i`` at the mu, or None if it does not correct."""
+        if i not in self._members:
+            self._members[i] = self._correct(i)
+        return self._members[i]
+
+    def _correct(self, i: int):
+        prob = self.problem(i)
+        u = prob.unknowns(self.arrays["state"][i], self.arrays["period"][i])
+        if not self.recorrect and prob.segments == 1:
+            return prob, u, float(self.stored[i])
+        lo, hi = max(i - 1, 0), min(i + 1, self.n - 1)
+        t = prob.unknowns(self.arrays["state"][hi], self.arrays["period"][hi]) - prob.unknowns(
+            self.arrays["state"][lo], self.arrays["period"][lo]
+        )
+        try:
+            v = correct_on_plane(prob, u, t / np.linalg.norm(t))
+        except CorrectionError as exc:
+            log.info("%s member %d does not correct at mu = %r: %s", self.spec.name, i,
+                     self.system.mu, exc)  # fmt: skip
+            return None
+        return prob, v, self.key_of(prob, v)
+
+    def shift(self, i: int) -> float:
+        """How far member ``i``'s key moved from the stored one (0 where it does not correct)."""
+        m = self.member(i)
+        return 0.0 if m is None else abs(m[2] - self.stored[i])
+
+    def window(self, seed: int, distance: np.ndarray) -> list[int]:
+        """The members about ``seed`` whose key may have crossed a value at this mu: outwards while
+        the stored key's ``distance`` from it is within three times the largest shift seen, and one
+        member more on each side. A seed too far for its own shift to cross is alone (a stored
+        key, which does not shift, has its neighbours)."""
+        reach = 3.0 * self.shift(seed)
+        if 0 < reach < distance[seed]:
+            return [seed]
+        members = [seed]
+        for step in (-1, 1):
+            j = seed + step
+            while 0 <= j < self.n:
+                members.append(j)
+                reach = max(reach, 3.0 * self.shift(j))
+                if distance[j] > reach:
+                    break
+                j += step
+        return members
+
+    def runs(self, members) -> list[list[int]]:
+        """``members`` in family order, split where they are not consecutive or do not correct."""
+        out, run = [], []
+        for i in sorted(set(members)):
+            if self.member(i) is None or (run and i != run[-1] + 1):
+                if len(run) > 0:
+                    out.append(run)
+                run = [] if self.member(i) is None else [i]
+            else:
+                run.append(i)
+        return out + ([run] if run else [])
+
+    def pair(self, *members):
+        """A common problem of ``members`` and their unknowns in it, converged there (a member
+        shot in fewer arcs is re-expressed in the problem's arcs and converged on the plane normal
+        to the chord between the first and the last)."""
+        prob = self.problem(*members)
+        us = []
+        for i in members:
+            p, v, _ = self.member(i)
+            us.append(v if p.segments == prob.segments else prob.unknowns(p.state(v), 2 * v[-1]))
+        if any(self.member(i)[0].segments != prob.segments for i in members):
+            t = (us[-1] - us[0]) / np.linalg.norm(us[-1] - us[0])
+            us = [correct_on_plane(prob, u, t) for u in us]
+        return prob, us
+
+    def extremum(self, k: int, sign: float):
+        """The member of largest ``sign * key`` along the family between members ``k - 1`` and
+        ``k + 1`` (a fold of the key there): (problem, unknowns, key), by bounded Brent on the
+        chord between them, each point converged on the plane normal to it. None when a point does
+        not converge."""
+        from scipy.optimize import minimize_scalar
+
+        prob, (ua, ub) = self.pair(k - 1, k + 1)
+        chord = ub - ua
+        t = chord / np.linalg.norm(chord)
+
+        def at(lam):
+            return correct_on_plane(prob, ua + lam * chord, t)
+
+        try:
+            best = minimize_scalar(lambda lam: -sign * self.key_of(prob, at(lam)),
+                                   bounds=(0.0, 1.0), method="bounded",
+                                   options={"xatol": 1e-10})  # fmt: skip
+            u = at(float(best.x))
+        except CorrectionError:
+            return None
+        return prob, u, self.key_of(prob, u)
+
+
+def _seeds(d: np.ndarray) -> list[int]:
+    """Where to look for a target along stored keys at distance ``d`` (key - target): the members
+    of every sign change and every member nearest the target locally (a local minimum of ``|d|``,
+    the family's ends included: a fold or an end that may reach it at another mu)."""
+    a = np.abs(d)
+    change = np.flatnonzero(d[:-1] * d[1:] <= 0)
+    if a.size == 1:
+        return [0]
+    local = np.flatnonzero(np.r_[a[0] <= a[1], (a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]),
+                                 a[-1] <= a[-2]])  # fmt: skip
+    return sorted(set(change.tolist()) | set((change + 1).tolist()) | set(local.tolist()))
+
+
+def _matches(path: _FamilyPath, target: float) -> list[dict]:
+    """Every member of the family along ``path`` whose key equals ``target``, in family order.
+
+    The members near the target are corrected at the path's mu (:meth:`_FamilyPath.window`) and
+    bracketed there: each sign change of key - target between neighbours is solved by regula falsi
+    along the family (:func:`solve_along`); where the key has a local extremum among them short of
+    the target (a fold, where the family turns back in the key), the extremum is refined
+    (:meth:`_FamilyPath.extremum`) and, if it passes the target, both members on either side of it
+    are solved for.
+    """
+    d = path.stored - target
+    members = []
+    for seed in _seeds(d):
+        members += path.window(seed, np.abs(d))
     found = []
-    for i in np.flatnonzero(sign == 0):  # a stored member matches exactly
-        prob = problem(i)
-        found.append((i, prob, u_of(prob, i) if not recorrect else None))
-    for i in np.flatnonzero(sign[:-1] * sign[1:] < 0):
-        prob = problem(i, i + 1)
-        ua, ub = u_of(prob, i), u_of(prob, i + 1)
-        if recorrect or prob.segments > 1:  # another mu (or arcs from propagation): correct first
-            t = (ub - ua) / np.linalg.norm(ub - ua)
-            ua, ub = correct_on_plane(prob, ua, t), correct_on_plane(prob, ub, t)
-            if np.sign(h(prob)(ua)) == np.sign(h(prob)(ub)):
-                continue  # the bracket no longer straddles the target at this mu
-        found.append((i + 0.5, prob, solve_along(prob, ua, ub, h(prob))))
-    found = [item for item in found if item[2] is not None]
+    for run in path.runs(members):
+        c = np.array([path.member(i)[2] for i in run]) - target
+        for k, i in enumerate(run):
+            if c[k] == 0.0:
+                found.append((float(i), *path.member(i)[:2]))
+            if k + 1 < len(run) and c[k] * c[k + 1] < 0:
+                found += _solve_pair(path, i, i + 1, target)
+            if 0 < k < len(run) - 1:
+                found += _fold(path, i, c[k - 1 : k + 2], target)
     out = []
-    for _, prob, u in sorted(found, key=lambda item: item[0]):
-        rec = member_properties(prob.state(u), 2.0 * u[-1], system, spec, prob.segments)
+    for _, prob, u in sorted((f for f in found if f[2] is not None), key=lambda f: f[0]):
+        rec = member_properties(prob.state(u), 2.0 * u[-1], path.system, path.spec, prob.segments)
         if rec["closure"] > 1e-11:
-            log.warning(
-                "%s member with %s = %r closes only to %.1e", spec.name, key, target, rec["closure"]
-            )
+            log.warning("%s member with %s = %r closes only to %.1e", path.spec.name, path.key,
+                        target, rec["closure"])  # fmt: skip
         out.append(rec)
     return out
+
+
+def _solve_pair(path: _FamilyPath, i: int, j: int, target: float) -> list:
+    """The member between neighbours ``i`` and ``j`` (corrected at the path's mu) whose key is
+    ``target``: [(position, problem, unknowns)], empty if the pair no longer straddles it once
+    both are in one problem."""
+    prob, (ua, ub) = path.pair(i, j)
+
+    def h(u):
+        return path.key_of(prob, u) - target
+
+    if np.sign(h(ua)) == np.sign(h(ub)):
+        return []
+    return [(0.5 * (i + j), prob, solve_along(prob, ua, ub, h))]
+
+
+def _fold(path: _FamilyPath, k: int, c: np.ndarray, target: float) -> list:
+    """The members about member ``k`` whose key is ``target`` where the key has a local extremum
+    at ``k`` among its neighbours that falls short of the target (``c``: key - target of members
+    ``k - 1``, ``k``, ``k + 1``), but by less than the key changes between them: the extremum
+    refined, and the member on each side of it if it passes the target (one, if it is the
+    target)."""
+    sign = np.sign(c[1] - c[0])
+    if sign == 0 or np.sign(c[1] - c[2]) != sign or np.sign(c[1]) != -sign:
+        return []  # not an extremum, or one beyond the target (its crossings are bracketed)
+    if abs(c[1]) > max(abs(c[1] - c[0]), abs(c[1] - c[2])):
+        return []
+    ext = path.extremum(k, sign)
+    if ext is None:
+        return []
+    prob, ue, value = ext
+    if np.sign(value - target) == -sign:
+        return []  # the fold falls short of the target
+    if value == target:
+        return [(float(k), prob, ue)]
+    _, (ua, ub) = path.pair(k - 1, k + 1)
+
+    def h(u):
+        return path.key_of(prob, u) - target
+
+    return [(k - 0.5, prob, solve_along(prob, ua, ue, h)),
+            (k + 0.5, prob, solve_along(prob, ue, ub, h))]  # fmt: skip
+
+
+def _span(path: _FamilyPath) -> tuple[float, float]:
+    """The least and the largest key of the family's members at the path's mu, a fold's extremum
+    refined: every value between them is found by :func:`_matches`."""
+    out = []
+    for index, sign in ((int(np.argmin(path.stored)), -1.0), (int(np.argmax(path.stored)), 1.0)):
+        members = path.window(index, np.abs(path.stored - path.stored[index]))
+        ok = [i for i in members if path.member(i) is not None]
+        if not ok:
+            out.append(float(path.stored[index]))
+            continue
+        best = max(ok, key=lambda i: sign * path.member(i)[2])
+        value = path.member(best)[2]
+        if 0 < best < path.n - 1 and {best - 1, best + 1} <= set(ok):
+            ext = path.extremum(best, sign)
+            if ext is not None and sign * ext[2] > sign * value:
+                value = ext[2]
+        out.append(value)
+    return out[0], out[1]
 
 
 def find_members(
@@ -627,17 +819,17 @@ def find_members(
     target = check_number(target, key)
     build = check_flag(build, "build")
     system = system or CR3BPSystem.earth_moon()
-    arrays = load_members(spec.name)
     same_mu = system.mu == read_manifest()["mu"]
-    out = _matches(spec, arrays, key, target, system, recorrect=not same_mu)
+    path = _FamilyPath(spec, load_members(spec.name), key, system, recorrect=not same_mu)
+    out = _matches(path, target)
     searched_built = same_mu
     if not out and not same_mu and (build or is_built(spec.name, system)):
         load_family(spec.name, system, build=build)
-        arrays = load_members(spec.name, system)
-        out = _matches(spec, arrays, key, target, system, recorrect=False)
+        path = _FamilyPath(spec, load_members(spec.name, system), key, system, recorrect=False)
+        out = _matches(path, target)
         searched_built = True
     if not out:
-        lo, hi = float(arrays[key].min()), float(arrays[key].max())
+        lo, hi = _span(path)
         if key == "chi":
             span = (
                 f"chi {system.to_km(lo):,.3f} .. {system.to_km(hi):,.3f} km ({spec.chi_definition})"

@@ -603,6 +603,10 @@ class _FamilyPath:
             log.info("%s member %d does not correct at mu = %r: %s", self.spec.name, i,
                      self.system.mu, exc)  # fmt: skip
             return None
+        if np.linalg.norm(v - u) > np.linalg.norm(t):  # converged onto another orbit
+            log.info("%s member %d moves past its neighbours when corrected at mu = %r",
+                     self.spec.name, i, self.system.mu)  # fmt: skip
+            return None
         return prob, v, self.key_of(prob, v)
 
     def shift(self, i: int) -> float:
@@ -612,21 +616,21 @@ class _FamilyPath:
 
     def window(self, seed: int, distance: np.ndarray) -> list[int]:
         """The members about ``seed`` whose key may have crossed a value at this mu: outwards while
-        the stored key's ``distance`` from it is within three times the largest shift seen, and one
-        member more on each side. A seed too far for its own shift to cross is alone (a stored
+        the stored key's ``distance`` from it is within three times the shift of the member or of
+        the one before it, and one member more on each side. A seed too far for its own shift to cross is alone (a stored
         key, which does not shift, has its neighbours)."""
         reach = 3.0 * self.shift(seed)
         if 0 < reach < distance[seed]:
             return [seed]
         members = [seed]
         for step in (-1, 1):
-            j = seed + step
+            j, near = seed + step, reach
             while 0 <= j < self.n:
                 members.append(j)
-                reach = max(reach, 3.0 * self.shift(j))
-                if distance[j] > reach:
+                shift = 3.0 * self.shift(j)
+                if distance[j] > max(near, shift):
                     break
-                j += step
+                j, near = j + step, shift
         return members
 
     def runs(self, members) -> list[list[int]]:
@@ -768,16 +772,40 @@ def _fold(path: _FamilyPath, k: int, c: np.ndarray, target: float) -> list:
             (k + 0.5, prob, solve_along(prob, ue, ub, h))]  # fmt: skip
 
 
-def _span(path: _FamilyPath) -> tuple[float, float]:
+def _nearest_correcting(path: _FamilyPath, index: int) -> tuple[int, int]:
+    """The member nearest ``index`` towards the family's middle that corrects at the path's mu
+    (members through the Moon, the deep NRHOs, may not: 30 km from its centre a mu change of 6e-7
+    moves the state a whole orbit's worth) and how many members it passes over; found by galloping
+    then bisection, supposing the failures contiguous from ``index``; (index, n) when none does."""
+    step = 1 if index < path.n // 2 else -1
+    if path.member(index) is not None:
+        return index, 0
+    bad, k = 0, 1  # member index + step * bad fails; index + step * k is the next tried
+    while 0 <= index + step * k < path.n and path.member(index + step * k) is None:
+        bad, k = k, 2 * k
+    if not 0 <= index + step * k < path.n:
+        k = (path.n - 1 - index) if step > 0 else index
+        if path.member(index + step * k) is None:
+            return index, path.n
+    while k - bad > 1:
+        mid = (bad + k) // 2
+        bad, k = (mid, k) if path.member(index + step * mid) is None else (bad, mid)
+    return index + step * k, k
+
+
+def _span(path: _FamilyPath) -> tuple[float, float, int]:
     """The least and the largest key of the family's members at the path's mu, a fold's extremum
-    refined: every value between them is found by :func:`_matches`."""
-    out = []
+    refined, so that every value between them is found by :func:`_matches`; and how many members
+    past either end do not correct at that mu (there the family is not searched)."""
+    out, skipped = [], 0
     for index, sign in ((int(np.argmin(path.stored)), -1.0), (int(np.argmax(path.stored)), 1.0)):
-        members = path.window(index, np.abs(path.stored - path.stored[index]))
-        ok = [i for i in members if path.member(i) is not None]
-        if not ok:
+        index, n = _nearest_correcting(path, index)
+        skipped += n
+        if n >= path.n:
             out.append(float(path.stored[index]))
             continue
+        members = path.window(index, np.abs(path.stored - path.stored[index]))
+        ok = [i for i in members if path.member(i) is not None]
         best = max(ok, key=lambda i: sign * path.member(i)[2])
         value = path.member(best)[2]
         if 0 < best < path.n - 1 and {best - 1, best + 1} <= set(ok):
@@ -785,7 +813,7 @@ def _span(path: _FamilyPath) -> tuple[float, float]:
             if ext is not None and sign * ext[2] > sign * value:
                 value = ext[2]
         out.append(value)
-    return out[0], out[1]
+    return out[0], out[1], skipped
 
 
 def find_members(
@@ -829,7 +857,7 @@ def find_members(
         out = _matches(path, target)
         searched_built = True
     if not out:
-        lo, hi = _span(path)
+        lo, hi, skipped = _span(path)
         if key == "chi":
             span = (
                 f"chi {system.to_km(lo):,.3f} .. {system.to_km(hi):,.3f} km ({spec.chi_definition})"
@@ -839,6 +867,11 @@ def find_members(
             span = f"{key} {lo:.12g} .. {hi:.12g}" + (" TU" if key == "period" else "")
             asked = f"{key} = {target!r}"
         message = f"no member of {spec.name} has {asked}; the family spans {span}"
+        if skipped:
+            message += (
+                f" but for {skipped} members at its ends that do not re-correct at that mu (they "
+                "are not searched)"
+            )
         if not searched_built:
             message += (
                 f" (the shipped members, re-corrected for mu = {system.mu!r}); to search the "

@@ -93,3 +93,14 @@ def test_a_fold_is_refined_at_the_shipped_mu_too():
         assert abs(r["jacobi"] - target) < 1e-12 and lo < r["period"] < hi
     with pytest.raises(ValueError, match="spans jacobi"):
         catalogue.find_members("L1_nrho_south", jacobi=target + 1e-7)
+
+
+def test_members_that_do_not_re_correct_are_named_and_left_out_of_the_span(capsys):
+    """The deepest L2 NRHOs pass within 30-80 km of the Moon's centre, where a mu change of 6e-7
+    moves a member's state a whole orbit's worth, so they do not re-correct: JPL's lowest member
+    is not found without building the family at JPL's mu, and the span printed is the searched
+    members' (it excludes that member's Jacobi constant) and says how many were left out."""
+    rows, err = _orbit(capsys, "L2_nrho_north", 3.15844451715308)
+    assert rows is None and "do not re-correct" in err and "--build" in err
+    hi = float(re.search(r"spans jacobi [0-9.]+ \.\. ([0-9.]+)", err).group(1))
+    assert hi < 3.15844451715308

@@ -100,6 +100,30 @@ def _fmt_range(r, fmt="{:,.0f}"):
     return "-" if r is None else f"{fmt.format(r[0])} .. {fmt.format(r[1])}"
 
 
+#: What the bracketed intervals of the evaluation tables are (:mod:`lunar_gym.intervals`).
+_CI_NOTE = (
+    "[..]: 95% bootstrap intervals (BCa) over the episodes: of the success rate, of total dV over "
+    "total revolutions and of the mean of the episodes' mean distances"
+)
+
+
+def _with_ci(row: dict, key: str, fmt: str, scale: float = 1.0) -> str:
+    """``row[key]`` and its interval ``row[key + "_ci95"]``, each in ``fmt`` times ``scale``:
+    ``0.183 [0.170, 0.197]`` (the figure alone when the row has no interval)."""
+    text = fmt.format(scale * row[key])
+    ci = row.get(f"{key}_ci95")
+    if ci is None:
+        return text
+    return f"{text} [{fmt.format(scale * ci[0])}, {fmt.format(scale * ci[1])}]"
+
+
+def _ci_cells(r: dict) -> str:
+    """The success rate (%), dV per revolution (m/s) and mean distance (km) of an evaluation row
+    with their intervals, as the columns of ``evaluate``'s and ``tradeoff``'s tables."""
+    return (f"{_with_ci(r, 'success_rate', '{:.0f}', 100):>17} "
+            f"{_with_ci(r, 'dv_per_rev_mps', '{:.3f}'):>21} {_with_ci(r, 'distance_mean_km', '{:.1f}'):>18}")  # fmt: skip
+
+
 def _cmd_families_list(args) -> int:
     manifest = catalogue.read_manifest()
     rows = []
@@ -387,7 +411,9 @@ def _cmd_montecarlo(args) -> int:
     print(f"{env_id}, {args.controller}: {summary['runs']} runs x {args.revs:g} revolutions "
           f"in {summary['wall_s']:.0f} s")  # fmt: skip
     frac = 100 * summary["start_fraction"]
-    print(f"  success rate            {100 * summary['success_rate']:.1f}%")
+    print(f"  success rate            {_with_ci(summary, 'success_rate', '{:.1f}', 100)}%")
+    print(f"  dV per revolution       {_with_ci(summary, 'dv_per_rev_mps', '{:.3f}')} m/s")
+    print(f"  distance mean           {_with_ci(summary, 'distance_mean_km', '{:.2f}')} km")
     if summary["runs_starting_inside"]:
         print(f"  starting inside {frac:.0f}% of the tube   {summary['runs_starting_inside']} runs, "
               f"{100 * summary['success_rate_starting_inside']:.1f}% in the tube")  # fmt: skip
@@ -402,6 +428,7 @@ def _cmd_montecarlo(args) -> int:
     print(f"  solve median / p99 / max  {summary['solve_ms_median']:.3f} / "
           f"{summary['solve_ms_p99']:.3f} / {summary['solve_ms_max']:.1f} ms per impulse")  # fmt: skip
     print(f"  results                 {args.out}/runs.csv, summary.json, histograms.png")
+    print(_CI_NOTE)
     return 0
 
 
@@ -555,15 +582,14 @@ def _cmd_tradeoff(args) -> int:
     plot_tradeoff(result, out / "tradeoff.png",
                   title=f"{env_id}: {args.episodes} episodes (seeds {args.seed}..)")  # fmt: skip
     print(f"{env_id}: {args.episodes} episodes per point, seeds {args.seed}..{seeds.stop - 1}")
-    print(f"{'policy':34} {'success':>8} {'dV/rev m/s':>11} {'mean km':>8}  ratio to the curves")
+    print(f"{'policy':34} {'success %':>17} {'dV/rev m/s':>21} {'mean km':>18}  ratio to the curves")
     for rows in result["curves"].values():
         for r in rows:
-            print(f"{r['policy'][:34]:34} {100 * r['success_rate']:7.0f}% "
-                  f"{r['dv_per_rev_mps']:11.3f} {r['distance_mean_km']:8.1f}")  # fmt: skip
+            print(f"{r['policy'][:34]:34} {_ci_cells(r)}")
     for r in result["policies"]:
         ratios = ", ".join(f"{k[9:]} {v:.2f}" for k, v in r.items() if k.startswith("ratio_to_"))
-        print(f"{r['policy'][:34]:34} {100 * r['success_rate']:7.0f}% {r['dv_per_rev_mps']:11.3f} "
-              f"{r['distance_mean_km']:8.1f}  {ratios}")  # fmt: skip
+        print(f"{r['policy'][:34]:34} {_ci_cells(r)}  {ratios}")
+    print(_CI_NOTE)
     print(f"results: {out}/tradeoff.json, tradeoff.png")
     return 0
 
@@ -621,13 +647,12 @@ def _cmd_evaluate(args) -> int:
     print(
         f"{env_id}: {args.episodes} episodes per policy, seeds {args.seed}..{args.seed + args.episodes - 1}"
     )
-    print(
-        f"{'policy':32} {'success':>8} {'dV/rev m/s':>11} {'mean km':>8} {'max km':>8} {'ms/action':>10}"
-    )
+    print(f"{'policy':32} {'success %':>17} {'dV/rev m/s':>21} {'mean km':>18} {'max km':>8} "
+          f"{'ms/action':>10}")  # fmt: skip
     for r in results:
-        print(f"{r['policy'][:32]:32} {100 * r['success_rate']:7.0f}% {r['dv_per_rev_mps']:11.3f} "
-              f"{r['distance_mean_km']:8.1f} {r['distance_max_km']:8.1f} "
+        print(f"{r['policy'][:32]:32} {_ci_cells(r)} {r['distance_max_km']:8.1f} "
               f"{r['compute_ms_per_action']:10.4f}")  # fmt: skip
+    print(_CI_NOTE)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     if args.plot:

@@ -357,6 +357,9 @@ def summarize_campaign(config: CampaignConfig, rows: list[dict], wall_s: float) 
     it (the env's ``tube_radius_km``, 100 km unless the campaign's env arguments say otherwise),
     with a success rate each. Convergence (:func:`convergence_days`) is reported as a distribution
     over the successful runs: median, 90th percentile, largest, and how many never converged.
+    The success rate, the dV per revolution (every run's dV over every run's revolutions) and the
+    mean distance (over runs of each run's mean) carry 95% bootstrap intervals over the runs
+    (``*_ci95``, :mod:`lunar_gym.intervals`), as :func:`evaluate_policy`'s rows do.
     """
     tube = float(config.env_kwargs.get("tube_radius_km", 100.0))
     inside = [r for r in rows if r["distance_start_km"] <= START_FRACTION * tube]
@@ -365,6 +368,7 @@ def summarize_campaign(config: CampaignConfig, rows: list[dict], wall_s: float) 
     dv = [r["dv_total_mps"] for r in ok]
     conv = [r["convergence_days"] for r in ok if math.isfinite(r["convergence_days"])]
     solve = [r["solve_ms_median"] for r in rows]
+    revs = sum(r["revolutions"] for r in rows)
 
     def pct(v, q):
         return float(np.percentile(v, q)) if v else math.nan
@@ -379,6 +383,9 @@ def summarize_campaign(config: CampaignConfig, rows: list[dict], wall_s: float) 
         "runs": len(rows),
         "revolutions": float(statistics.median(r["revolutions"] for r in rows)),
         "success_rate": len(ok) / len(rows),
+        "dv_per_rev_mps": sum(r["dv_total_mps"] for r in rows) / revs,
+        "distance_mean_km": float(np.mean([r["distance_mean_km"] for r in rows])),
+        **_intervals(rows),
         "start_fraction": START_FRACTION,
         "runs_starting_inside": len(inside),
         "success_rate_starting_inside": rate(inside),
@@ -430,7 +437,10 @@ def evaluate_policy(env, policy, seeds, label: str = "") -> tuple[dict, list[Rol
     The row: ``policy`` (``label``), ``episodes``, ``success_rate`` (in the tube to the end),
     ``dv_per_rev_mps`` (total dV over total revolutions flown), ``distance_mean_km`` (mean over
     episodes of their mean distance), ``distance_max_km``, ``episode_steps_mean``, ``return_mean``,
-    ``compute_ms_per_action`` (median of ``predict`` at the call site) and ``revolutions_mean``.
+    ``compute_ms_per_action`` (median of ``predict`` at the call site), ``revolutions_mean``, and
+    95% bootstrap intervals over the episodes of the first three figures,
+    ``success_rate_ci95``, ``dv_per_rev_mps_ci95`` and ``distance_mean_km_ci95`` (``[low, high]``:
+    :mod:`lunar_gym.intervals`).
     """
     runs = [rollout(env, policy, seed=int(s)) for s in seeds]
     if not runs:
@@ -447,7 +457,18 @@ def evaluate_policy(env, policy, seeds, label: str = "") -> tuple[dict, list[Rol
         "compute_ms_per_action": float(np.median(np.concatenate([r.solve_ms for r in runs]))),
         "revolutions_mean": revs / len(runs),
     }  # fmt: skip
+    row.update(_intervals([r.summary for r in runs]))
     return row, runs
+
+
+def _intervals(episodes: list[dict]) -> dict:
+    """The 95% bootstrap intervals (:func:`lunar_gym.intervals.episode_intervals`) of the dV per
+    revolution, the mean distance and the success rate over ``episodes`` (each with
+    ``dv_total_mps``, ``revolutions``, ``distance_mean_km`` and ``success``)."""
+    from lunar_gym.intervals import episode_intervals
+
+    return episode_intervals(*([e[k] for e in episodes] for k in
+                               ("dv_total_mps", "revolutions", "distance_mean_km", "success")))  # fmt: skip
 
 
 def curve_ratio(curve, distance_km: float, dv: float) -> float:

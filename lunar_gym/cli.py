@@ -18,7 +18,7 @@ Subcommands
     One closed-loop episode of a controller (a name of :func:`controllers.specs.controller_names`:
     an NMPC strategy, ``zero``, ``xac``, ``baseline``) and its summary; also ``[--np N --nc N
     --substeps N] [--solver NAME] [--past-nc hold|coast] [--disturbance PRESET] [--plot PNG]
-    [--json FILE]``.
+    [--json FILE] [--video MP4]``.
 ``montecarlo --env ID --runs N --revs N [--workers N | --scheduler ADDRESS] --out DIR``
     One episode per seed; ``DIR/runs.csv`` (written as runs finish; a rerun skips finished seeds),
     ``DIR/summary.json`` and ``DIR/histograms.png``.
@@ -43,8 +43,9 @@ Subcommands
     mean distance.
 ``evaluate --env ID --episodes N --policy SPEC [--policy SPEC ...] [--json FILE] [--plot PNG]``
     Every policy (``nmpc:STRATEGY``, ``zero``, ``pretrained``, ``pretrained:residual``, a network
-    ``.npz``, an SB3 ``.zip``) on the same seeds: success rate, dV per revolution, distances,
-    compute time per action.
+    ``.npz``, an SB3 ``.zip``) on the same seeds: success rate, dV per revolution, distances (each
+    with its 95% bootstrap interval over the episodes, :mod:`lunar_gym.intervals`), compute time
+    per action; ``--video DIR`` records each policy's first episodes.
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ FLAGS = {
     "jacobi": "--jacobi", "chi": "--chi", "period": "--period", "minutes": "--minutes",
     "algo_arg": "--algo-arg", "residual_scale": "--residual-scale", "residual": "--residual",
     "eval_episodes": "--eval-episodes", "eval_freq": "--eval-freq", "threads": "--threads",
-    "policy": "--policy", "algo": "--algo",
+    "policy": "--policy", "algo": "--algo", "video_episodes": "--video-episodes",
 }  # fmt: skip
 
 
@@ -300,9 +301,16 @@ def make_policy(env, controller: str, **nmpc):
 def _cmd_simulate(args) -> int:
     from lunar_gym.rollout import rollout
 
-    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    render = {"render_mode": "rgb_array"} if args.video else {}
+    env_id, env = _make_env(args.env, **render, **_env_kwargs(args))
     policy = make_policy(env, args.controller, **_nmpc_kwargs(args))
-    r = rollout(env, policy, seed=args.seed)
+    if args.video:
+        from lunar_gym.video import recording_to
+
+        with recording_to(env, args.video) as recorder:
+            r = rollout(recorder, policy, seed=args.seed)
+    else:
+        r = rollout(env, policy, seed=args.seed)
     summary = {
         "env": env_id,
         "controller": args.controller,
@@ -351,6 +359,8 @@ def _cmd_simulate(args) -> int:
         f"  estimation error RMS    {summary['est_position_rms_km']:.3f} km, "
         f"{summary['est_velocity_rms_mps']:.4f} m/s"
     )
+    if args.video:
+        print(f"  video                   {args.video}")
     return 0
 
 
@@ -582,7 +592,9 @@ def _cmd_tradeoff(args) -> int:
     plot_tradeoff(result, out / "tradeoff.png",
                   title=f"{env_id}: {args.episodes} episodes (seeds {args.seed}..)")  # fmt: skip
     print(f"{env_id}: {args.episodes} episodes per point, seeds {args.seed}..{seeds.stop - 1}")
-    print(f"{'policy':34} {'success %':>17} {'dV/rev m/s':>21} {'mean km':>18}  ratio to the curves")
+    print(
+        f"{'policy':34} {'success %':>17} {'dV/rev m/s':>21} {'mean km':>18}  ratio to the curves"
+    )
     for rows in result["curves"].values():
         for r in rows:
             print(f"{r['policy'][:34]:34} {_ci_cells(r)}")
@@ -636,13 +648,22 @@ def _cmd_evaluate(args) -> int:
     from lunar_gym.experiments import evaluate_policy
 
     check_integer(args.episodes, "episodes", 1)
-    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    check_integer(args.video_episodes, "video_episodes", 1)
+    render = {"render_mode": "rgb_array"} if args.video else {}
+    env_id, env = _make_env(args.env, **render, **_env_kwargs(args))
     specs = args.policy or ["nmpc:fixed_chi", "zero"]
     policies = {spec: policy_from_spec(spec, env) for spec in specs}  # fail fast on every spec
     seeds = range(args.seed, args.seed + args.episodes)
     results, episodes = [], {}
     for spec, policy in policies.items():
-        row, episodes[spec] = evaluate_policy(env, policy, seeds, spec)
+        flown = env
+        if args.video:  # the first episodes of each policy, DIR/POLICY-episode-K.mp4
+            from lunar_gym import video
+
+            flown = video.record(env, args.video, video.slug(spec), args.video_episodes)
+        row, episodes[spec] = evaluate_policy(flown, policy, seeds, spec)
+        if args.video:
+            video.finish(flown)
         results.append(row)
     print(
         f"{env_id}: {args.episodes} episodes per policy, seeds {args.seed}..{args.seed + args.episodes - 1}"
@@ -748,6 +769,8 @@ def _add_simulate(sub) -> None:
     sm.add_argument("--controller", default="fixed_chi", choices=controller_names())
     sm.add_argument("--plot", default=None, help="write a figure (PNG)")
     sm.add_argument("--json", default=None, help="write the summary as JSON")
+    sm.add_argument("--video", default=None, metavar="MP4",
+                    help="record the episode as a video (the video extra)")  # fmt: skip
     sm.set_defaults(func=_cmd_simulate)
 
 
@@ -858,6 +881,11 @@ def _add_evaluate(sub) -> None:
     ev.add_argument("--policy", action="append", help=f"{policy_forms()} (repeatable)")
     ev.add_argument("--json", default=None)
     ev.add_argument("--plot", default=None)
+    ev.add_argument("--video", default=None, metavar="DIR",
+                    help="record each policy's first episodes, DIR/POLICY-episode-K.mp4 (the video "
+                         "extra)")  # fmt: skip
+    ev.add_argument("--video-episodes", type=int, default=1,
+                    help="episodes recorded per policy with --video (1)")  # fmt: skip
     ev.set_defaults(func=_cmd_evaluate)
 
 

@@ -31,6 +31,8 @@ records (observation, teacher action); every later iteration flies the student w
 taking over with probability beta (halved each iteration), while the teacher labels every visited
 observation (it keeps its warm start along the flown trajectory); the student, an MLP with tanh
 output on normalised observations, is refitted on the aggregate and saved as ``OUT/distilled.npz``.
+:func:`distill_dataset` fits the same student on a dataset of rollouts written once
+(``lunar-gym dataset``, Minari's format), with no teacher in the loop.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ from lunar_gym.validation import (
 
 __all__ = [
     "EVAL_SEED0", "EVAL_COLUMNS", "EvaluationCallback", "ProgressBar", "TrainSettings", "distill",
-    "read_evaluations", "train",
+    "distill_dataset", "read_evaluations", "train",
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -531,6 +533,35 @@ def _fit(net, obs, act, epochs, seed):
 def _as_network(net, mean, std, **metadata) -> mlp.MLP:
     w, b, a = mlp.torch_layers(net)
     return mlp.MLP(w, b, a, "tanh", mean, std, np.inf, {"algo": "distilled", **metadata})
+
+
+def distill_dataset(dataset, out, epochs: int = 30, seed: int = 0, hidden=(128, 128)):
+    """Behaviour cloning from a dataset of rollouts (:func:`lunar_gym.datasets.write_dataset`; a
+    Minari dataset's id or folder, the ``data`` extra): the student of :func:`distill` fitted on
+    every (observation, action) pair of its episodes (each step's observation before its action),
+    without a teacher, so without CasADi; saved as ``OUT/distilled.npz`` for the dataset's env.
+    Returns (student policy, report), the report's ``iterations`` 0 (no DAgger)."""
+    from lunar_gym.datasets import load_dataset
+
+    check_integer(epochs, "epochs", 1)
+    t0 = time.perf_counter()
+    data = load_dataset(dataset)
+    episodes = list(data.iterate_episodes())
+    if not episodes:
+        raise ValueError(f"dataset {dataset} holds no episodes")
+    x = np.concatenate([np.asarray(e.observations, np.float32)[:-1] for e in episodes])
+    y = np.concatenate([np.asarray(e.actions, np.float32) for e in episodes])
+    mean, std = x.mean(0), x.std(0) + 1e-6
+    net = _student(x.shape[1], y.shape[1], tuple(hidden))
+    loss = _fit(net, ((x - mean) / std).astype(np.float32), y, epochs, seed)
+    env_id = data.spec.env_spec.id
+    student = NetworkPolicy(_as_network(net, mean, std, env=env_id,
+                                        dataset=data.spec.dataset_id))  # fmt: skip
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    student.network.save(out / "distilled.npz")
+    log.info("cloned %d samples of %s: loss %.3g", len(x), data.spec.dataset_id, loss)
+    return student, DistillReport(0, len(x), loss, time.perf_counter() - t0)
 
 
 def distill(env_id: str, teacher_factory, out, iterations: int = 6, episodes: int = 10,

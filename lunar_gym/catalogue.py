@@ -594,18 +594,23 @@ class _FamilyPath:
         if not self.recorrect and prob.segments == 1:
             return prob, u, float(self.stored[i])
         lo, hi = max(i - 1, 0), min(i + 1, self.n - 1)
-        t = prob.unknowns(self.arrays["state"][hi], self.arrays["period"][hi]) - prob.unknowns(
-            self.arrays["state"][lo], self.arrays["period"][lo]
+        ulo, uhi = (
+            prob.unknowns(self.arrays["state"][j], self.arrays["period"][j]) for j in (lo, hi)
         )
+        t = uhi - ulo
         try:
             v = correct_on_plane(prob, u, t / np.linalg.norm(t))
         except CorrectionError as exc:
             log.info("%s member %d does not correct at mu = %r: %s", self.spec.name, i,
                      self.system.mu, exc)  # fmt: skip
             return None
-        if np.linalg.norm(v - u) > np.linalg.norm(t):  # converged onto another orbit
-            log.info("%s member %d moves past its neighbours when corrected at mu = %r",
-                     self.spec.name, i, self.system.mu)  # fmt: skip
+
+        def orbit(w):  # the crossing state and the period (a multiple-shooting member's patches
+            return np.r_[prob.state(w), 2.0 * w[-1]]  # move much further under a change of mu)
+
+        if np.linalg.norm(orbit(v) - orbit(u)) > np.linalg.norm(orbit(uhi) - orbit(ulo)):
+            log.info("%s member %d moves past its neighbours when corrected at mu = %r: it "
+                     "converged onto another orbit", self.spec.name, i, self.system.mu)  # fmt: skip
             return None
         return prob, v, self.key_of(prob, v)
 

@@ -35,8 +35,13 @@ Subcommands
     (held-out evaluations against steps and wall time); resumable.
 ``plot-training RUN [RUN ...] --out PNG [--reference EVAL.json]``
     Learning curves (median and spread over the runs of one algorithm) of success rate and dV.
-``distill --env ID --out DIR [--iterations N] [--episodes N]``
-    Behaviour cloning with DAgger from the NMPC: ``DIR/distilled.npz``.
+``distill --env ID --out DIR [--iterations N] [--episodes N] [--dataset ID_OR_DIR]``
+    Behaviour cloning with DAgger from the NMPC, or from a dataset's rollouts with
+    ``--dataset``: ``DIR/distilled.npz``.
+``dataset --env ID --policy SPEC --episodes N --out DIR [--id ID]``
+    One episode per seed of a policy as a Minari dataset (the ``data`` extra) in the datasets
+    folder ``DIR``: observations, actions, rewards, terminations, truncations and the infos of
+    :data:`lunar_gym.datasets.INFO_KEYS`.
 ``tradeoff --env ID [--strategies fixed_chi,...] [--r 0.01,...,3] [--policy SPEC ...] --out DIR``
     dV per revolution against mean distance on the same seeds: NMPC strategies with their impulse
     weight R swept (curves) and other policies, with each policy's dV over a curve's at its own
@@ -90,6 +95,7 @@ FLAGS = {
     "algo_arg": "--algo-arg", "residual_scale": "--residual-scale", "residual": "--residual",
     "eval_episodes": "--eval-episodes", "eval_freq": "--eval-freq", "threads": "--threads",
     "policy": "--policy", "algo": "--algo", "video_episodes": "--video-episodes",
+    "dataset": "--dataset", "epochs": "--epochs",
 }  # fmt: skip
 
 
@@ -630,9 +636,15 @@ def _cmd_plot_training(args) -> int:
 
 
 def _cmd_distill(args) -> int:
-    from controllers.rl import distill
+    from controllers.rl import distill, distill_dataset
 
     out = check_output_dir(args.out, "out")
+    if args.dataset is not None:  # behaviour cloning from recorded rollouts: no teacher
+        hidden = tuple(_ranges(args.hidden, "hidden"))
+        _, rep = distill_dataset(args.dataset, out, seed=args.seed, hidden=hidden)
+        print(f"cloned {args.dataset}: {rep.samples} labelled states, loss {rep.train_loss:.3g}, "
+              f"{rep.wall_s:.0f} s; {args.out}/distilled.npz")  # fmt: skip
+        return 0
     factory = _factory(args.controller, **_nmpc_kwargs(args))
     hidden = tuple(_ranges(args.hidden, "hidden"))
     _, rep = distill(args.env, factory, out, iterations=args.iterations,
@@ -641,6 +653,22 @@ def _cmd_distill(args) -> int:
     print(f"distilled {args.controller} on {args.env}: {rep.samples} labelled states, "
           f"{rep.iterations} DAgger iterations, loss {rep.train_loss:.3g}, {rep.wall_s:.0f} s; "
           f"{args.out}/distilled.npz")  # fmt: skip
+    return 0
+
+
+def _cmd_dataset(args) -> int:
+    from lunar_gym.datasets import dataset_id, write_dataset
+
+    check_integer(args.episodes, "episodes", 1)
+    out = check_output_dir(args.out, "out")
+    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    policy = policy_from_spec(args.policy, env)
+    name = args.id or dataset_id(env_id, args.policy)
+    seeds = range(args.seed, args.seed + args.episodes)
+    data = write_dataset(env, policy, seeds, name, out=out, algorithm=args.policy)
+    print(f"{name}: {data.total_episodes} episodes, {data.total_steps} steps of {args.policy} in "
+          f"{env_id} (seeds {seeds.start}..{seeds.stop - 1}); {out / name}")  # fmt: skip
+    print(f"  read it with MINARI_DATASETS_PATH={out} and minari.load_dataset({name!r})")
     return 0
 
 
@@ -691,7 +719,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for add in (_add_families, _add_orbit, _add_simulate, _add_montecarlo, _add_sweep,
                 _add_compare, _add_nav, _add_train, _add_tradeoff, _add_plot_training,
-                _add_distill, _add_evaluate):  # fmt: skip
+                _add_distill, _add_evaluate, _add_dataset):  # fmt: skip
         add(sub)
     return p
 
@@ -870,6 +898,9 @@ def _add_distill(sub) -> None:
     ds.add_argument("--iterations", type=int, default=6)
     ds.add_argument("--episodes", type=int, default=10, help="episodes per DAgger iteration")
     ds.add_argument("--hidden", default="128,128", help="hidden layer widths (128,128)")
+    ds.add_argument("--dataset", default=None, metavar="ID_OR_DIR",
+                    help="clone the rollouts of a dataset (`lunar-gym dataset`; a Minari id or "
+                         "folder) instead of running DAgger with the NMPC")  # fmt: skip
     ds.add_argument("--out", required=True)
     ds.set_defaults(func=_cmd_distill)
 
@@ -887,6 +918,18 @@ def _add_evaluate(sub) -> None:
     ev.add_argument("--video-episodes", type=int, default=1,
                     help="episodes recorded per policy with --video (1)")  # fmt: skip
     ev.set_defaults(func=_cmd_evaluate)
+
+
+def _add_dataset(sub) -> None:
+    da = sub.add_parser("dataset", help="a policy's rollouts as a Minari dataset (the data extra)")
+    _common(da, horizons=False)
+    da.add_argument("--policy", default="nmpc:fixed_chi", help=f"{policy_forms()}")
+    da.add_argument("--episodes", type=int, default=10, help="episodes, one per seed (10)")
+    da.add_argument("--id", default=None,
+                    help="the dataset's id (default lunar_gym/ENV/POLICY-v0)")  # fmt: skip
+    da.add_argument("--out", required=True,
+                    help="Minari's datasets folder to write into (MINARI_DATASETS_PATH)")  # fmt: skip
+    da.set_defaults(func=_cmd_dataset)
 
 
 def main(argv: list[str] | None = None) -> int:

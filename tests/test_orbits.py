@@ -230,15 +230,19 @@ def test_jpl_sample_spans_the_families_whole_ranges(jpl_sample):
 
 
 def test_jpl_sample_is_reproduced_through_the_cli(jpl_sample, capsys):
-    """A third of the sampled JPL members in the families, across every family's whole range."""
+    """A third of the sampled JPL members in the families, across every family's whole range,
+    their ends included (the first members of the halo and Lyapunov families)."""
     n, misses = _reproduction_rate(jpl_sample, 3, capsys)
-    assert n >= 40 and len(misses) <= 0.1 * n, misses
+    assert n >= 40 and not misses, misses
 
 
 @pytest.mark.slow
 def test_every_sampled_jpl_member_is_reproduced_through_the_cli(jpl_sample, capsys):
+    """All but JPL's lowest L2 NRHO (a perilune 29 km from the Moon's centre, where the shipped
+    members do not re-correct for JPL's mu: `lunar-gym orbit --build` continues the family there),
+    on either branch."""
     n, misses = _reproduction_rate(jpl_sample, 1, capsys)
-    assert len(misses) <= 0.1 * n, misses
+    assert len(misses) <= 2 and all(m[1] == 3.15844451715308 for m in misses), misses
 
 
 def test_stability_index_follows_jpl(jpl_sample):

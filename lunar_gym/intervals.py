@@ -62,10 +62,13 @@ def bootstrap_interval(samples, statistic, rng: np.random.Generator | None = Non
     rng : numpy.random.Generator, optional
         The resampling's generator (default: a new one seeded with :data:`SEED`).
 
-    Returns ``[value, value]`` when there is nothing to resample (one episode, or every episode
-    alike) and the BCa interval otherwise, falling back to the percentile interval where the BCa
-    correction is undefined; the interval is widened to hold ``statistic`` of the episodes
-    themselves should the bias correction move it past it (it can for very skewed samples).
+    Returns
+    -------
+    list of float
+        ``[value, value]`` when there is nothing to resample (one episode, or every episode
+        alike), the BCa interval otherwise, or the percentile interval where the BCa correction
+        is undefined; widened to hold ``statistic`` of the episodes themselves should the bias
+        correction move it past it (it can for very skewed samples).
     """
     from scipy import stats
 

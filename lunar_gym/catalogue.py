@@ -834,13 +834,17 @@ def find_members(
 
     Exactly one of ``jacobi`` (nondimensional), ``chi`` (the model's chi, LU) or
     ``period`` (TU) is given. Members are bracketed on the shipped catalogue and converged by
-    regula falsi along the family. With a ``system`` of another mu the brackets are first
-    re-corrected for that mu (enough for small changes, such as the paper's mu to JPL's); when that
-    finds nothing, the family built at that mu is searched if it is cached, or if ``build`` is True
-    (then it is built now: :func:`load_family` with ``build=True``). A Jacobi constant or a period
-    can match several members. Returns member records
-    (:func:`member_properties`) in family order; raises ``ValueError`` when nothing matches, giving
-    the family's range.
+    regula falsi along the family; where the value lies past a fold of the key between stored
+    members (the L1 NRHO family's largest Jacobi constant), the fold is refined and both members
+    about it are returned. With a ``system`` of another mu the members near the value are first
+    re-corrected for that mu and bracketed there (enough for small changes, such as the paper's mu
+    to JPL's; members that do not re-correct, such as the L2 NRHOs passing within 80 km of the
+    Moon's centre at JPL's mu, are left out); when that finds nothing, the family built at that mu is searched if it
+    is cached, or if ``build`` is True (then it is built now: :func:`load_family` with
+    ``build=True``). A Jacobi constant or a period can match several members. Returns member
+    records (:func:`member_properties`) in family order; raises ``ValueError`` when nothing
+    matches, giving the span of the key over the members searched, within which every value has
+    its members.
     """
     spec = get_spec(name)
     given = {

@@ -605,7 +605,8 @@ def _cmd_tradeoff(args) -> int:
         for r in rows:
             print(f"{r['policy'][:34]:34} {_ci_cells(r)}")
     for r in result["policies"]:
-        ratios = ", ".join(f"{k[9:]} {v:.2f}" for k, v in r.items() if k.startswith("ratio_to_"))
+        ratios = ", ".join(f"{k[9:]} {_with_ci(r, k, '{:.2f}')}" for k in r
+                           if k.startswith("ratio_to_") and not k.endswith("_ci95"))  # fmt: skip
         print(f"{r['policy'][:34]:34} {_ci_cells(r)}  {ratios}")
     print(_CI_NOTE)
     print(f"results: {out}/tradeoff.json, tradeoff.png")

@@ -62,6 +62,7 @@ __all__ = [
     "sweep",
     "evaluate_policy",
     "curve_ratio",
+    "ratio_interval",
     "tradeoff",
 ]
 
@@ -486,24 +487,56 @@ def tradeoff(env, curves: dict, policies: dict, seeds) -> dict:
     """dV against tracking accuracy on the same seeds: every policy of every curve (e.g. an NMPC
     strategy with its impulse weight R swept: {strategy: {R: policy}}) and every other policy
     (``policies``: {label: policy}), each row of :func:`evaluate_policy` with, for the policies,
-    the ratio of their dV to each curve's at their own mean distance (``ratio_to_<curve>``).
+    the ratio of their dV to each curve's at their own mean distance (``ratio_to_<curve>``) and
+    its 95% bootstrap interval over the seeds (``ratio_to_<curve>_ci95``, :func:`ratio_interval`).
 
     Returns {"curves": {name: [rows with "r"]}, "policies": [rows]}.
     """
     out = {"curves": {}, "policies": []}
+    flown = {}  # the episodes of each curve's rows, for the ratios' intervals
     for name, by_r in curves.items():
         rows = []
         for r, policy in by_r.items():
-            row, _ = evaluate_policy(env, policy, seeds, f"{name} R={r:g}")
+            row, flown[name, r] = evaluate_policy(env, policy, seeds, f"{name} R={r:g}")
             rows.append({**row, "r": r})
             log.info("%s", rows[-1])
         out["curves"][name] = rows
     for label, policy in policies.items():
-        row, _ = evaluate_policy(env, policy, seeds, label)
+        row, runs = evaluate_policy(env, policy, seeds, label)
         for name, rows in out["curves"].items():
             ok = [c for c in rows if c["success_rate"] == 1.0]
             row[f"ratio_to_{name}"] = curve_ratio(
                 ok, row["distance_mean_km"], row["dv_per_rev_mps"]
             )
+            row[f"ratio_to_{name}_ci95"] = ratio_interval([flown[name, c["r"]] for c in ok], runs)
         out["policies"].append(row)
     return out
+
+
+def ratio_interval(curve_episodes: list, episodes: list) -> list[float]:
+    """The 95% bootstrap interval of :func:`curve_ratio` over the seeds: the policy's episodes
+    (``episodes``, rollouts) and every curve point's (``curve_episodes``, one list of rollouts per
+    point, on the same seeds) resampled together, seed by seed, the curve re-interpolated in each
+    resample (:mod:`lunar_gym.intervals`). ``[nan, nan]`` when the ratio is undefined in some
+    resamples (the policy's mean distance outside the curve's range there), or for no points."""
+    from lunar_gym.intervals import bootstrap_interval
+
+    if not curve_episodes:
+        return [math.nan, math.nan]
+    keys = ("dv_total_mps", "revolutions", "distance_mean_km")
+    arrays = tuple(np.array([r.summary[k] for r in runs], dtype=np.float64)
+                   for runs in (episodes, *curve_episodes) for k in keys)  # fmt: skip
+
+    def ratio(*a, axis=-1):
+        def figures(i):  # dV per revolution and mean distance of point i (0: the policy)
+            dv, revs, dist = a[3 * i], a[3 * i + 1], a[3 * i + 2]
+            return dv.sum(axis) / revs.sum(axis), dist.mean(axis)
+
+        (dv_p, dist_p), curve = figures(0), [figures(i) for i in range(1, len(a) // 3)]
+        dv_p, dist_p = np.atleast_1d(dv_p), np.atleast_1d(dist_p)
+        out = [curve_ratio([{"distance_mean_km": np.atleast_1d(d)[b], "dv_per_rev_mps":
+                             np.atleast_1d(v)[b]} for v, d in curve], dist_p[b], dv_p[b])
+               for b in range(dv_p.size)]  # fmt: skip
+        return np.asarray(out).reshape(np.shape(a[0].sum(axis)))
+
+    return bootstrap_interval(arrays, ratio)

@@ -67,7 +67,7 @@ def bootstrap_interval(samples, statistic, rng: np.random.Generator | None = Non
     list of float
         ``[value, value]`` when there is nothing to resample (one episode, or every episode
         alike), the BCa interval otherwise, or the percentile interval where the BCa correction
-        is undefined; widened to hold ``statistic`` of the episodes themselves should the bias
+        is undefined (NaNs where ``statistic`` is undefined on some resamples); widened to hold ``statistic`` of the episodes themselves should the bias
         correction move it past it (it can for very skewed samples).
     """
     from scipy import stats
@@ -91,7 +91,7 @@ def bootstrap_interval(samples, statistic, rng: np.random.Generator | None = Non
         if math.isfinite(low) and math.isfinite(high):
             break
     if not (math.isfinite(low) and math.isfinite(high)):
-        return [value, value]
+        return [math.nan, math.nan]  # a statistic undefined on some resamples
     return [min(low, value), max(high, value)]
 
 

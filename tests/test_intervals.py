@@ -66,3 +66,40 @@ def test_evaluate_json_rows_carry_the_intervals(tmp_path, capsys):
         lo, hi = row[key]
         assert lo <= row[figure] <= hi
     assert row["distance_mean_km_ci95"][0] < row["distance_mean_km_ci95"][1]
+
+
+class _Run:
+    def __init__(self, dv, revs, dist):
+        self.summary = {"dv_total_mps": dv, "revolutions": revs, "distance_mean_km": dist}
+
+
+def test_a_ratio_to_a_curve_carries_an_interval_over_the_seeds():
+    from lunar_gym.experiments import curve_ratio, ratio_interval
+
+    rng = np.random.default_rng(3)
+    n = 20
+    noise = rng.normal(0.0, 1.0, n)  # the seeds' own difficulty, shared by every policy
+    curve = [[_Run(10 * (2.0 - 0.1 * d) + noise[i], 10.0, d + 0.3 * noise[i]) for i in range(n)]
+             for d in (5.0, 10.0, 15.0)]  # fmt: skip
+    mine = [_Run(10 * 1.2 + noise[i], 10.0, 9.0 + 0.3 * noise[i]) for i in range(n)]
+    points = [{"distance_mean_km": np.mean([r.summary["distance_mean_km"] for r in c]),
+               "dv_per_rev_mps": np.mean([r.summary["dv_total_mps"] for r in c]) / 10.0}
+              for c in curve]  # fmt: skip
+    value = curve_ratio(points, np.mean([r.summary["distance_mean_km"] for r in mine]),
+                        np.mean([r.summary["dv_total_mps"] for r in mine]) / 10.0)  # fmt: skip
+    lo, hi = ratio_interval(curve, mine)
+    assert lo < value < hi and hi - lo < 0.2
+    far = [_Run(1.0, 10.0, 50.0) for _ in range(n)]  # beyond the curve: no ratio, no interval
+    assert np.isnan(ratio_interval(curve, far)).all()
+
+
+def test_tradeoff_json_carries_the_intervals(tmp_path, capsys):
+    argv = ["tradeoff", "--env", "L2Halo-v0", "--r", "0.3,3", "--episodes", "3", "--revs", "0.25",
+            "--policy", "zero", "--out", str(tmp_path)]  # fmt: skip
+    assert cli(argv) == 0
+    assert "95% bootstrap" in capsys.readouterr().out
+    result = json.loads((tmp_path / "tradeoff.json").read_text())
+    for row in [*result["curves"]["fixed_chi"], *result["policies"]]:
+        for key, figure in zip(INTERVAL_KEYS, FIGURES, strict=True):
+            assert row[key][0] <= row[figure] <= row[key][1]
+    assert len(result["policies"][0]["ratio_to_fixed_chi_ci95"]) == 2

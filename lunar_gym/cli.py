@@ -95,7 +95,7 @@ FLAGS = {
     "algo_arg": "--algo-arg", "residual_scale": "--residual-scale", "residual": "--residual",
     "eval_episodes": "--eval-episodes", "eval_freq": "--eval-freq", "threads": "--threads",
     "policy": "--policy", "algo": "--algo", "video_episodes": "--video-episodes",
-    "dataset": "--dataset", "epochs": "--epochs",
+    "dataset": "--dataset",
 }  # fmt: skip
 
 
@@ -663,7 +663,7 @@ def _cmd_dataset(args) -> int:
     check_integer(args.episodes, "episodes", 1)
     out = check_output_dir(args.out, "out")
     env_id, env = _make_env(args.env, **_env_kwargs(args))
-    policy = policy_from_spec(args.policy, env)
+    policy = policy_from_spec(args.policy, env, **_nmpc_kwargs(args))
     name = args.id or dataset_id(env_id, args.policy)
     seeds = range(args.seed, args.seed + args.episodes)
     data = write_dataset(env, policy, seeds, name, out=out, algorithm=args.policy)
@@ -923,7 +923,7 @@ def _add_evaluate(sub) -> None:
 
 def _add_dataset(sub) -> None:
     da = sub.add_parser("dataset", help="a policy's rollouts as a Minari dataset (the data extra)")
-    _common(da, horizons=False)
+    _common(da)
     da.add_argument("--policy", default="nmpc:fixed_chi", help=f"{policy_forms()}")
     da.add_argument("--episodes", type=int, default=10, help="episodes, one per seed (10)")
     da.add_argument("--id", default=None,

@@ -12,4 +12,4 @@ from lunar_gym.orbits.families import family_names as families
 from lunar_gym.system import CR3BPSystem
 
 __all__ = ["CR3BPSystem", "FamilyModel", "libration_points", "load_family", "families"]
-__version__ = "0.2.0"
+__version__ = "0.3.0"

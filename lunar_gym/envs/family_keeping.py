@@ -119,9 +119,9 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
     Version History
     ---------------
 
-    * v0, later in 0.2 (the defaults unchanged, episodes bit for bit): the settings became parts
-      (:mod:`lunar_gym.envs.settings`; every keyword as before); ``truth``, ``epoch`` and
-      ``reference`` were added, with ``GatewayNRHO-v0``, and the execution and OD error models;
+    * v0, lunar_gym 0.3 (the ids were kept; every keyword works as before): the settings became
+      parts (:mod:`lunar_gym.envs.settings`); ``truth``, ``epoch`` and ``reference`` were added,
+      with ``GatewayNRHO-v0`` and ``BicircularNRHO-v0``, and the execution and OD error models;
       then the SRP with eclipses came into the ephemeris world (with ``srp_error_fraction``), and
       ``GatewayNRHO-v0``'s default disturbance became ``"srp"`` (``disturbance="none"`` gives its
       earlier episodes bit for bit); ``filter_model``, ``filter_tolerance`` and

@@ -18,7 +18,7 @@ Subcommands
     One closed-loop episode of a controller (a name of :func:`controllers.specs.controller_names`:
     an NMPC strategy, ``zero``, ``xac``, ``baseline``) and its summary; also ``[--np N --nc N
     --substeps N] [--solver NAME] [--past-nc hold|coast] [--disturbance PRESET] [--plot PNG]
-    [--json FILE]``.
+    [--json FILE] [--video MP4]``.
 ``montecarlo --env ID --runs N --revs N [--workers N | --scheduler ADDRESS] --out DIR``
     One episode per seed; ``DIR/runs.csv`` (written as runs finish; a rerun skips finished seeds),
     ``DIR/summary.json`` and ``DIR/histograms.png``.
@@ -35,8 +35,13 @@ Subcommands
     (held-out evaluations against steps and wall time); resumable.
 ``plot-training RUN [RUN ...] --out PNG [--reference EVAL.json]``
     Learning curves (median and spread over the runs of one algorithm) of success rate and dV.
-``distill --env ID --out DIR [--iterations N] [--episodes N]``
-    Behaviour cloning with DAgger from the NMPC: ``DIR/distilled.npz``.
+``distill --env ID --out DIR [--iterations N] [--episodes N] [--dataset ID_OR_DIR]``
+    Behaviour cloning with DAgger from the NMPC, or from a dataset's rollouts with
+    ``--dataset``: ``DIR/distilled.npz``.
+``dataset --env ID --policy SPEC --episodes N --out DIR [--id ID]``
+    One episode per seed of a policy as a Minari dataset (the ``data`` extra) in the datasets
+    folder ``DIR``: observations, actions, rewards, terminations, truncations and the infos of
+    :data:`lunar_gym.datasets.INFO_KEYS`.
 ``tradeoff --env ID [--strategies fixed_chi,...] [--r 0.01,...,3] [--policy SPEC ...] --out DIR``
     dV per revolution against mean distance on the same seeds: NMPC strategies with their impulse
     weight R swept (curves) and other policies, with each policy's dV over a curve's at its own
@@ -50,8 +55,9 @@ Subcommands
     (:mod:`lunar_gym.floor`), and the mean over the episodes' starting range.
 ``evaluate --env ID --episodes N --policy SPEC [--policy SPEC ...] [--json FILE] [--plot PNG]``
     Every policy (``nmpc:STRATEGY``, ``zero``, ``pretrained``, ``pretrained:residual``, a network
-    ``.npz``, an SB3 ``.zip``) on the same seeds: success rate, dV per revolution, distances,
-    compute time per action.
+    ``.npz``, an SB3 ``.zip``) on the same seeds: success rate, dV per revolution, distances (each
+    with its 95% bootstrap interval over the episodes, :mod:`lunar_gym.intervals`), compute time
+    per action; ``--video DIR`` records each policy's first episodes.
 """
 
 from __future__ import annotations
@@ -77,6 +83,7 @@ from lunar_gym.validation import (
     check_integer,
     check_number,
     check_output_dir,
+    parse_value,
 )
 
 __all__ = ["main", "build_parser"]
@@ -95,6 +102,7 @@ FLAGS = {
     "algo_arg": "--algo-arg", "residual_scale": "--residual-scale", "residual": "--residual",
     "eval_episodes": "--eval-episodes", "eval_freq": "--eval-freq", "threads": "--threads",
     "policy": "--policy", "algo": "--algo", "chi_km": "--chi-km", "versions": "--versions",
+    "video_episodes": "--video-episodes", "dataset": "--dataset",
 }  # fmt: skip
 
 
@@ -104,6 +112,30 @@ def _system(mu: float | None) -> CR3BPSystem:
 
 def _fmt_range(r, fmt="{:,.0f}"):
     return "-" if r is None else f"{fmt.format(r[0])} .. {fmt.format(r[1])}"
+
+
+#: What the bracketed intervals of the evaluation tables are (:mod:`lunar_gym.intervals`).
+_CI_NOTE = (
+    "[..]: 95% bootstrap intervals (BCa) over the episodes: of the success rate, of total dV over "
+    "total revolutions and of the mean of the episodes' mean distances"
+)
+
+
+def _with_ci(row: dict, key: str, fmt: str, scale: float = 1.0) -> str:
+    """``row[key]`` and its interval ``row[key + "_ci95"]``, each in ``fmt`` times ``scale``:
+    ``0.183 [0.170, 0.197]`` (the figure alone when the row has no interval)."""
+    text = fmt.format(scale * row[key])
+    ci = row.get(f"{key}_ci95")
+    if ci is None:
+        return text
+    return f"{text} [{fmt.format(scale * ci[0])}, {fmt.format(scale * ci[1])}]"
+
+
+def _ci_cells(r: dict) -> str:
+    """The success rate (%), dV per revolution (m/s) and mean distance (km) of an evaluation row
+    with their intervals, as the columns of ``evaluate``'s and ``tradeoff``'s tables."""
+    return (f"{_with_ci(r, 'success_rate', '{:.0f}', 100):>17} "
+            f"{_with_ci(r, 'dv_per_rev_mps', '{:.3f}'):>21} {_with_ci(r, 'distance_mean_km', '{:.1f}'):>18}")  # fmt: skip
 
 
 def _cmd_families_list(args) -> int:
@@ -282,9 +314,16 @@ def make_policy(env, controller: str, **nmpc):
 def _cmd_simulate(args) -> int:
     from lunar_gym.rollout import rollout
 
-    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    render = {"render_mode": "rgb_array"} if args.video else {}
+    env_id, env = _make_env(args.env, **render, **_env_kwargs(args))
     policy = make_policy(env, args.controller, **_nmpc_kwargs(args))
-    r = rollout(env, policy, seed=args.seed)
+    if args.video:
+        from lunar_gym.video import recording_to
+
+        with recording_to(env, args.video) as recorder:
+            r = rollout(recorder, policy, seed=args.seed)
+    else:
+        r = rollout(env, policy, seed=args.seed)
     summary = {
         "env": env_id,
         "controller": args.controller,
@@ -333,6 +372,8 @@ def _cmd_simulate(args) -> int:
         f"  estimation error RMS    {summary['est_position_rms_km']:.3f} km, "
         f"{summary['est_velocity_rms_mps']:.4f} m/s"
     )
+    if args.video:
+        print(f"  video                   {args.video}")
     return 0
 
 
@@ -348,16 +389,14 @@ def _revolutions(args) -> float:
 
 
 def _key_values(items, flag: str) -> dict:
-    """``KEY=VALUE`` items as a dict, each value read as JSON when it parses (else a string)."""
+    """``KEY=VALUE`` items as a dict, each value read as JSON, else as a Python literal (``True``,
+    ``None``), else kept as a string (:func:`lunar_gym.validation.parse_value`)."""
     kw = {}
     for item in items or []:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ParameterError(flag, item, "KEY=VALUE")
-        try:
-            kw[key] = json.loads(text)
-        except json.JSONDecodeError:
-            kw[key] = text
+        kw[key] = parse_value(text)
     return kw
 
 
@@ -395,7 +434,9 @@ def _cmd_montecarlo(args) -> int:
     print(f"{env_id}, {args.controller}: {summary['runs']} runs x {args.revs:g} revolutions "
           f"in {summary['wall_s']:.0f} s")  # fmt: skip
     frac = 100 * summary["start_fraction"]
-    print(f"  success rate            {100 * summary['success_rate']:.1f}%")
+    print(f"  success rate            {_with_ci(summary, 'success_rate', '{:.1f}', 100)}%")
+    print(f"  dV per revolution       {_with_ci(summary, 'dv_per_rev_mps', '{:.3f}')} m/s")
+    print(f"  distance mean           {_with_ci(summary, 'distance_mean_km', '{:.2f}')} km")
     if summary["runs_starting_inside"]:
         print(f"  starting inside {frac:.0f}% of the tube   {summary['runs_starting_inside']} runs, "
               f"{100 * summary['success_rate_starting_inside']:.1f}% in the tube")  # fmt: skip
@@ -410,6 +451,7 @@ def _cmd_montecarlo(args) -> int:
     print(f"  solve median / p99 / max  {summary['solve_ms_median']:.3f} / "
           f"{summary['solve_ms_p99']:.3f} / {summary['solve_ms_max']:.1f} ms per impulse")  # fmt: skip
     print(f"  results                 {args.out}/runs.csv, summary.json, histograms.png")
+    print(_CI_NOTE)
     return 0
 
 
@@ -586,19 +628,20 @@ def _cmd_tradeoff(args) -> int:
     print(f"{env_id}: {args.episodes} episodes per point, seeds {args.seed}..{seeds.stop - 1}")
     for version, level in result.get("floor", {}).get("dv_per_rev_mps", {}).items():
         print(f"fuel floor, {version}: {level:.3f} m/s per revolution (mean over the start range)")
-    print(f"{'policy':34} {'success':>8} {'dV/rev m/s':>11} {'mean km':>8}  ratio to the curves")
+    print(
+        f"{'policy':34} {'success %':>17} {'dV/rev m/s':>21} {'mean km':>18}  ratio to the curves"
+    )
 
     def ratios(r):
-        return ", ".join(f"{k[9:]} {v:.2f}" for k, v in r.items() if k.startswith("ratio_to_"))
+        return ", ".join(f"{k[9:]} {_with_ci(r, k, '{:.2f}')}" for k in r
+                         if k.startswith("ratio_to_") and not k.endswith("_ci95"))  # fmt: skip
 
     for rows in result["curves"].values():
         for r in rows:
-            print(f"{r['policy'][:34]:34} {100 * r['success_rate']:7.0f}% "
-                  f"{r['dv_per_rev_mps']:11.3f} {r['distance_mean_km']:8.1f}  "
-                  f"{ratios(r)}")  # fmt: skip
+            print(f"{r['policy'][:34]:34} {_ci_cells(r)}  {ratios(r)}")
     for r in result["policies"]:
-        print(f"{r['policy'][:34]:34} {100 * r['success_rate']:7.0f}% {r['dv_per_rev_mps']:11.3f} "
-              f"{r['distance_mean_km']:8.1f}  {ratios(r)}")  # fmt: skip
+        print(f"{r['policy'][:34]:34} {_ci_cells(r)}  {ratios(r)}")
+    print(_CI_NOTE)
     print(f"results: {out}/tradeoff.json, tradeoff.png")
     return 0
 
@@ -653,9 +696,15 @@ def _cmd_plot_training(args) -> int:
 
 
 def _cmd_distill(args) -> int:
-    from controllers.rl import distill
+    from controllers.rl import distill, distill_dataset
 
     out = check_output_dir(args.out, "out")
+    if args.dataset is not None:  # behaviour cloning from recorded rollouts: no teacher
+        hidden = tuple(_ranges(args.hidden, "hidden"))
+        _, rep = distill_dataset(args.dataset, out, seed=args.seed, hidden=hidden)
+        print(f"cloned {args.dataset}: {rep.samples} labelled states, loss {rep.train_loss:.3g}, "
+              f"{rep.wall_s:.0f} s; {args.out}/distilled.npz")  # fmt: skip
+        return 0
     factory = _factory(args.controller, **_nmpc_kwargs(args))
     hidden = tuple(_ranges(args.hidden, "hidden"))
     _, rep = distill(args.env, factory, out, iterations=args.iterations,
@@ -667,28 +716,52 @@ def _cmd_distill(args) -> int:
     return 0
 
 
+def _cmd_dataset(args) -> int:
+    from lunar_gym.datasets import dataset_id, write_dataset
+
+    check_integer(args.episodes, "episodes", 1)
+    out = check_output_dir(args.out, "out")
+    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    policy = policy_from_spec(args.policy, env, **_nmpc_kwargs(args))
+    name = args.id or dataset_id(env_id, args.policy)
+    seeds = range(args.seed, args.seed + args.episodes)
+    data = write_dataset(env, policy, seeds, name, out=out, algorithm=args.policy)
+    print(f"{name}: {data.total_episodes} episodes, {data.total_steps} steps of {args.policy} in "
+          f"{env_id} (seeds {seeds.start}..{seeds.stop - 1}); {out / name}")  # fmt: skip
+    print(f"  read it with MINARI_DATASETS_PATH={out} and minari.load_dataset({name!r})")
+    return 0
+
+
 def _cmd_evaluate(args) -> int:
     from lunar_gym.experiments import evaluate_policy
 
     check_integer(args.episodes, "episodes", 1)
-    env_id, env = _make_env(args.env, **_env_kwargs(args))
+    check_integer(args.video_episodes, "video_episodes", 1)
+    render = {"render_mode": "rgb_array"} if args.video else {}
+    env_id, env = _make_env(args.env, **render, **_env_kwargs(args))
     specs = args.policy or ["nmpc:fixed_chi", "zero"]
     policies = {spec: policy_from_spec(spec, env) for spec in specs}  # fail fast on every spec
     seeds = range(args.seed, args.seed + args.episodes)
     results, episodes = [], {}
     for spec, policy in policies.items():
-        row, episodes[spec] = evaluate_policy(env, policy, seeds, spec)
+        flown = env
+        if args.video:  # the first episodes of each policy, DIR/POLICY-episode-K.mp4
+            from lunar_gym import video
+
+            flown = video.record(env, args.video, video.slug(spec), args.video_episodes)
+        row, episodes[spec] = evaluate_policy(flown, policy, seeds, spec)
+        if args.video:
+            video.finish(flown)
         results.append(row)
     print(
         f"{env_id}: {args.episodes} episodes per policy, seeds {args.seed}..{args.seed + args.episodes - 1}"
     )
-    print(
-        f"{'policy':32} {'success':>8} {'dV/rev m/s':>11} {'mean km':>8} {'max km':>8} {'ms/action':>10}"
-    )
+    print(f"{'policy':32} {'success %':>17} {'dV/rev m/s':>21} {'mean km':>18} {'max km':>8} "
+          f"{'ms/action':>10}")  # fmt: skip
     for r in results:
-        print(f"{r['policy'][:32]:32} {100 * r['success_rate']:7.0f}% {r['dv_per_rev_mps']:11.3f} "
-              f"{r['distance_mean_km']:8.1f} {r['distance_max_km']:8.1f} "
+        print(f"{r['policy'][:32]:32} {_ci_cells(r)} {r['distance_max_km']:8.1f} "
               f"{r['compute_ms_per_action']:10.4f}")  # fmt: skip
+    print(_CI_NOTE)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     if args.plot:
@@ -706,7 +779,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for add in (_add_families, _add_orbit, _add_simulate, _add_montecarlo, _add_sweep,
                 _add_compare, _add_nav, _add_train, _add_tradeoff, _add_floor,
-                _add_plot_training, _add_distill, _add_evaluate):  # fmt: skip
+                _add_plot_training, _add_distill, _add_evaluate, _add_dataset):  # fmt: skip
         add(sub)
     return p
 
@@ -784,6 +857,8 @@ def _add_simulate(sub) -> None:
     sm.add_argument("--controller", default="fixed_chi", choices=controller_names())
     sm.add_argument("--plot", default=None, help="write a figure (PNG)")
     sm.add_argument("--json", default=None, help="write the summary as JSON")
+    sm.add_argument("--video", default=None, metavar="MP4",
+                    help="record the episode as a video (the video extra)")  # fmt: skip
     sm.set_defaults(func=_cmd_simulate)
 
 
@@ -905,6 +980,9 @@ def _add_distill(sub) -> None:
     ds.add_argument("--iterations", type=int, default=6)
     ds.add_argument("--episodes", type=int, default=10, help="episodes per DAgger iteration")
     ds.add_argument("--hidden", default="128,128", help="hidden layer widths (128,128)")
+    ds.add_argument("--dataset", default=None, metavar="ID_OR_DIR",
+                    help="clone the rollouts of a dataset (`lunar-gym dataset`; a Minari id or "
+                         "folder) instead of running DAgger with the NMPC")  # fmt: skip
     ds.add_argument("--out", required=True)
     ds.set_defaults(func=_cmd_distill)
 
@@ -916,7 +994,24 @@ def _add_evaluate(sub) -> None:
     ev.add_argument("--policy", action="append", help=f"{policy_forms()} (repeatable)")
     ev.add_argument("--json", default=None)
     ev.add_argument("--plot", default=None)
+    ev.add_argument("--video", default=None, metavar="DIR",
+                    help="record each policy's first episodes, DIR/POLICY-episode-K.mp4 (the video "
+                         "extra)")  # fmt: skip
+    ev.add_argument("--video-episodes", type=int, default=1,
+                    help="episodes recorded per policy with --video (1)")  # fmt: skip
     ev.set_defaults(func=_cmd_evaluate)
+
+
+def _add_dataset(sub) -> None:
+    da = sub.add_parser("dataset", help="a policy's rollouts as a Minari dataset (the data extra)")
+    _common(da)
+    da.add_argument("--policy", default="nmpc:fixed_chi", help=f"{policy_forms()}")
+    da.add_argument("--episodes", type=int, default=10, help="episodes, one per seed (10)")
+    da.add_argument("--id", default=None,
+                    help="the dataset's id (default lunar_gym/ENV/POLICY-v0)")  # fmt: skip
+    da.add_argument("--out", required=True,
+                    help="Minari's datasets folder to write into (MINARI_DATASETS_PATH)")  # fmt: skip
+    da.set_defaults(func=_cmd_dataset)
 
 
 def main(argv: list[str] | None = None) -> int:

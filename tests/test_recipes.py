@@ -20,7 +20,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTRIBUTING = ROOT / "CONTRIBUTING.md"
-EDIT = re.compile(r"^# (?P<path>[\w./-]+\.py), (?:(?P<where>after|before): (?P<anchor>.+)|new file)$")
+EDIT = re.compile(
+    r"^# (?P<path>[\w./-]+\.py), (?:(?P<where>after|before): (?P<anchor>.+)|new file)$"
+)
 
 
 def recipes() -> dict[str, list[str]]:

@@ -41,7 +41,10 @@ def test_every_setting_has_one_part_a_meaning_and_a_known_kernel_field():
 def test_flat_keywords_and_parts_make_the_same_config():
     flat = EnvConfig.from_kwargs({"dv_max_mps": 0.2, "dv_min_mps": 0.001, "revolutions": 3.0})
     whole = EnvConfig.from_kwargs(
-        {"actuator": Actuator(dv_max_mps=0.2, dv_min_mps=0.001), "task_settings": Task(revolutions=3.0)}
+        {
+            "actuator": Actuator(dv_max_mps=0.2, dv_min_mps=0.001),
+            "task_settings": Task(revolutions=3.0),
+        }
     )
     assert flat == whole
     assert flat.dv_max_mps == flat.actuator.dv_max_mps == 0.2

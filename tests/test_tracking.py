@@ -45,7 +45,9 @@ def test_the_earths_rotation_is_erfas_at_two_epochs(epoch):
     assert np.allclose(mat, erfa.c2tcio(erfa.c2i06a(tt1, tt2), era, np.eye(3)), atol=1e-15)
     # the ITRS x axis, in the intermediate frame, lies at the Earth rotation angle from the CIO
     x = erfa.c2i06a(tt1, tt2) @ (mat.T @ [1.0, 0.0, 0.0])
-    assert abs((math.atan2(x[1], x[0]) - era + math.pi) % (2 * math.pi) - math.pi) < 1e-9  # (s': 6e-11)
+    assert (
+        abs((math.atan2(x[1], x[0]) - era + math.pi) % (2 * math.pi) - math.pi) < 1e-9
+    )  # (s': 6e-11)
     sidereal = 86164.0905 / 86400
     later = tracking.celestial_to_terrestrial(jd + sidereal)[0]
     assert np.allclose(later, mat, atol=2e-5)  # a turn on (precession-nutation: 1e-5 a day)

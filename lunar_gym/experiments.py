@@ -62,6 +62,7 @@ __all__ = [
     "sweep",
     "evaluate_policy",
     "curve_ratio",
+    "ratio_interval",
     "tradeoff",
     "merge_tradeoff",
     "add_floor",
@@ -366,6 +367,9 @@ def summarize_campaign(config: CampaignConfig, rows: list[dict], wall_s: float) 
     it (the env's ``tube_radius_km``, 100 km unless the campaign's env arguments say otherwise),
     with a success rate each. Convergence (:func:`convergence_days`) is reported as a distribution
     over the successful runs: median, 90th percentile, largest, and how many never converged.
+    The success rate, the dV per revolution (every run's dV over every run's revolutions) and the
+    mean distance (over runs of each run's mean) carry 95% bootstrap intervals over the runs
+    (``*_ci95``, :mod:`lunar_gym.intervals`), as :func:`evaluate_policy`'s rows do.
     """
     tube = float(config.env_kwargs.get("tube_radius_km", 100.0))
     inside = [r for r in rows if r["distance_start_km"] <= START_FRACTION * tube]
@@ -374,6 +378,7 @@ def summarize_campaign(config: CampaignConfig, rows: list[dict], wall_s: float) 
     dv = [r["dv_total_mps"] for r in ok]
     conv = [r["convergence_days"] for r in ok if math.isfinite(r["convergence_days"])]
     solve = [r["solve_ms_median"] for r in rows]
+    revs = sum(r["revolutions"] for r in rows)
 
     def pct(v, q):
         return float(np.percentile(v, q)) if v else math.nan
@@ -388,6 +393,9 @@ def summarize_campaign(config: CampaignConfig, rows: list[dict], wall_s: float) 
         "runs": len(rows),
         "revolutions": float(statistics.median(r["revolutions"] for r in rows)),
         "success_rate": len(ok) / len(rows),
+        "dv_per_rev_mps": sum(r["dv_total_mps"] for r in rows) / revs,
+        "distance_mean_km": float(np.mean([r["distance_mean_km"] for r in rows])),
+        **_intervals(rows),
         "start_fraction": START_FRACTION,
         "runs_starting_inside": len(inside),
         "success_rate_starting_inside": rate(inside),
@@ -439,7 +447,10 @@ def evaluate_policy(env, policy, seeds, label: str = "") -> tuple[dict, list[Rol
     The row: ``policy`` (``label``), ``episodes``, ``success_rate`` (in the tube to the end),
     ``dv_per_rev_mps`` (total dV over total revolutions flown), ``distance_mean_km`` (mean over
     episodes of their mean distance), ``distance_max_km``, ``episode_steps_mean``, ``return_mean``,
-    ``compute_ms_per_action`` (median of ``predict`` at the call site) and ``revolutions_mean``.
+    ``compute_ms_per_action`` (median of ``predict`` at the call site), ``revolutions_mean``, and
+    95% bootstrap intervals over the episodes of the first three figures,
+    ``success_rate_ci95``, ``dv_per_rev_mps_ci95`` and ``distance_mean_km_ci95`` (``[low, high]``:
+    :mod:`lunar_gym.intervals`).
     """
     runs = [rollout(env, policy, seed=int(s)) for s in seeds]
     if not runs:
@@ -456,7 +467,18 @@ def evaluate_policy(env, policy, seeds, label: str = "") -> tuple[dict, list[Rol
         "compute_ms_per_action": float(np.median(np.concatenate([r.solve_ms for r in runs]))),
         "revolutions_mean": revs / len(runs),
     }  # fmt: skip
+    row.update(_intervals([r.summary for r in runs]))
     return row, runs
+
+
+def _intervals(episodes: list[dict]) -> dict:
+    """The 95% bootstrap intervals (:func:`lunar_gym.intervals.episode_intervals`) of the dV per
+    revolution, the mean distance and the success rate over ``episodes`` (each with
+    ``dv_total_mps``, ``revolutions``, ``distance_mean_km`` and ``success``)."""
+    from lunar_gym.intervals import episode_intervals
+
+    return episode_intervals(*([e[k] for e in episodes] for k in
+                               ("dv_total_mps", "revolutions", "distance_mean_km", "success")))  # fmt: skip
 
 
 def curve_ratio(curve, distance_km: float, dv: float) -> float:
@@ -474,8 +496,9 @@ def tradeoff(env, curves: dict, policies: dict, seeds, knobs: dict | None = None
     """dV against tracking accuracy on the same seeds: every policy of every curve (e.g. an NMPC
     strategy with its impulse weight R swept: {strategy: {R: policy}}) and every other policy
     (``policies``: {label: policy}), each row of :func:`evaluate_policy` with, for the policies,
-    the ratio of their dV to each curve's at their own mean distance (``ratio_to_<curve>``), and
-    for each curve's points the same against the other curves.
+    the ratio of their dV to each curve's at their own mean distance (``ratio_to_<curve>``) and
+    its 95% bootstrap interval over the seeds (``ratio_to_<curve>_ci95``, :func:`ratio_interval`),
+    and for each curve's points the ratio (no interval) against the other curves.
 
     ``knobs`` names, per curve, the key its swept value is stored under in its rows (``"r"``
     unless given, the NMPC's impulse weight; e.g. ``{"floquet": "deadband_mps"}``).
@@ -484,19 +507,27 @@ def tradeoff(env, curves: dict, policies: dict, seeds, knobs: dict | None = None
     """
     knobs = knobs or {}
     out = {"curves": {}, "policies": []}
+    flown = {}  # the episodes of each curve's rows, for the ratios' intervals
     for name, by_r in curves.items():
         key = knobs.get(name, "r")
         rows = []
         for r, policy in by_r.items():
             label = f"{name} R={r:g}" if key == "r" else f"{name} {key}={r:g}"
-            row, _ = evaluate_policy(env, policy, seeds, label)
+            row, flown[name, r] = evaluate_policy(env, policy, seeds, label)
             rows.append({**row, key: r} if key == "r" else {**row, "knob": key, key: r})
             log.info("%s", rows[-1])
         out["curves"][name] = rows
+    runs_of = {}
     for label, policy in policies.items():
-        row, _ = evaluate_policy(env, policy, seeds, label)
+        row, runs_of[label] = evaluate_policy(env, policy, seeds, label)
         out["policies"].append(row)
-    return _ratios(out)
+    out = _ratios(out)
+    for row in out["policies"]:
+        for name, rows in out["curves"].items():
+            key = knobs.get(name, "r")
+            ok = [flown[name, c[key]] for c in rows if c["success_rate"] == 1.0]
+            row[f"ratio_to_{name}_ci95"] = ratio_interval(ok, runs_of[row["policy"]])
+    return out
 
 
 def _ratios(result: dict) -> dict:
@@ -542,3 +573,32 @@ def add_floor(result: dict, floor: dict) -> dict:
         for v, level in levels.items():
             row[f"ratio_to_floor_{v}"] = row["dv_per_rev_mps"] / level if level > 0 else math.nan
     return out
+
+
+def ratio_interval(curve_episodes: list, episodes: list) -> list[float]:
+    """The 95% bootstrap interval of :func:`curve_ratio` over the seeds: the policy's episodes
+    (``episodes``, rollouts) and every curve point's (``curve_episodes``, one list of rollouts per
+    point, on the same seeds) resampled together, seed by seed, the curve re-interpolated in each
+    resample (:mod:`lunar_gym.intervals`). ``[nan, nan]`` when the ratio is undefined in some
+    resamples (the policy's mean distance outside the curve's range there), or for no points."""
+    from lunar_gym.intervals import bootstrap_interval
+
+    if not curve_episodes:
+        return [math.nan, math.nan]
+    keys = ("dv_total_mps", "revolutions", "distance_mean_km")
+    arrays = tuple(np.array([r.summary[k] for r in runs], dtype=np.float64)
+                   for runs in (episodes, *curve_episodes) for k in keys)  # fmt: skip
+
+    def ratio(*a, axis=-1):
+        def figures(i):  # dV per revolution and mean distance of point i (0: the policy)
+            dv, revs, dist = a[3 * i], a[3 * i + 1], a[3 * i + 2]
+            return dv.sum(axis) / revs.sum(axis), dist.mean(axis)
+
+        (dv_p, dist_p), curve = figures(0), [figures(i) for i in range(1, len(a) // 3)]
+        dv_p, dist_p = np.atleast_1d(dv_p), np.atleast_1d(dist_p)
+        out = [curve_ratio([{"distance_mean_km": np.atleast_1d(d)[b], "dv_per_rev_mps":
+                             np.atleast_1d(v)[b]} for v, d in curve], dist_p[b], dv_p[b])
+               for b in range(dv_p.size)]  # fmt: skip
+        return np.asarray(out).reshape(np.shape(a[0].sum(axis)))
+
+    return bootstrap_interval(arrays, ratio)

@@ -124,12 +124,13 @@ class FamilyKeepingEnv(ObservationDecoders, gym.Env):
     Version History
     ---------------
 
-    * ``GatewayNRHO-v1`` (a new id; v0 unchanged, bit for bit): the Gateway scenario as operations
-      fly it, with ground tracking (``tracking="dsn"``), one decision per revolution at apolune
-      and ``mission_info``; ``tracking``, ``decision_phase`` and ``mission_info`` were added.
-    * v0, later in 0.2 (the defaults unchanged, episodes bit for bit): the settings became parts
-      (:mod:`lunar_gym.envs.settings`; every keyword as before); ``truth``, ``epoch`` and
-      ``reference`` were added, with ``GatewayNRHO-v0``, and the execution and OD error models;
+    * ``GatewayNRHO-v1``, lunar_gym 0.3 (a new id; v0 unchanged, bit for bit): the Gateway
+      scenario as operations fly it, with ground tracking (``tracking="dsn"``), one decision per
+      revolution at apolune and ``mission_info``; ``tracking``, ``decision_phase`` and
+      ``mission_info`` were added.
+    * v0, lunar_gym 0.3 (the ids were kept; every keyword works as before): the settings became
+      parts (:mod:`lunar_gym.envs.settings`); ``truth``, ``epoch`` and ``reference`` were added,
+      with ``GatewayNRHO-v0`` and ``BicircularNRHO-v0``, and the execution and OD error models;
       then the SRP with eclipses came into the ephemeris world (with ``srp_error_fraction``), and
       ``GatewayNRHO-v0``'s default disturbance became ``"srp"`` (``disturbance="none"`` gives its
       earlier episodes bit for bit); ``filter_model``, ``filter_tolerance`` and

@@ -85,8 +85,9 @@ class ResidualWrapper(gym.Wrapper):
     def step(self, action):
         applied = combine(self._base_action, action, self.scale)
         obs, reward, terminated, truncated, info = self.env.step(applied)
-        info["base_action"] = self._base_action
-        return self._observe(obs), reward, terminated, truncated, info
+        augmented = self._observe(obs)
+        info["base_action"] = self._base_action  # the base's action for the returned observation
+        return augmented, reward, terminated, truncated, info
 
 
 class ResidualPolicy:

@@ -192,6 +192,7 @@ def test_a_learner_with_floquet_entries_and_frames_flies_in_numpy_as_it_trained(
     policy = make_policy(str(out / "best.npz"), env)
     assert isinstance(policy, ResidualPolicy) and isinstance(policy.correction, StackedPolicy)
     assert isinstance(make_policy(str(out / "best.zip"), env), SB3Policy)
+    model = type(model).load(out / "best.zip")  # the checkpoint best.npz was exported from
     trained = _make_env(ENV, FAST, run["residual"], observation)
     x, info = trained.reset(seed=9)
     obs, _ = env.reset(seed=9)

@@ -192,6 +192,22 @@ def _project_truth(row, ctx):
     row.distance = math.sqrt(dr * dr + (vw * dv) * (vw * dv))
 
 
+@numba.njit(cache=True)
+def _tracked_estimate(row, f, ctx):
+    """The ground-tracking filter's estimate of one row, in the rotating frame, and its NEES.
+
+    Not inlined into :func:`_filter`: compiled there, this call made every filter step of the
+    envs without tracking about 25 us slower (measured: 76 against 50 us a step on L2Halo-v0).
+    """
+    p, ws = ctx.p, ctx.ws
+    est, cov = row.est, row.cov
+    groundtrack.rotating_estimate(f, ctx.world.models_ephemeris, p.mu, p.eph_offset, est, cov)
+    e = ws.e
+    for k in range(6):
+        e[k] = est[k] - row.truth[k]
+    row.nees = linalg.nees(e, cov, 6, ws.L, ws.y)
+
+
 @numba.njit(cache=True, inline="always")
 def _filter(row, f, noise, od, mode, h, ctx):
     """Measurement, filter call (``mode``, steps of ``h``), NEES and the estimate's family point of
@@ -204,12 +220,8 @@ def _filter(row, f, noise, od, mode, h, ctx):
     p, ws = ctx.p, ctx.ws
     est, cov = row.est, row.cov
     n = est.shape[0]
-    if p.tracking:  # the ground-tracking filter's estimate, in the rotating frame
-        groundtrack.rotating_estimate(f, ctx.world.models_ephemeris, p.mu, p.eph_offset, est, cov)
-        e = ws.e
-        for k in range(6):
-            e[k] = est[k] - row.truth[k]
-        row.nees = linalg.nees(e, cov, 6, ws.L, ws.y)
+    if p.tracking:
+        _tracked_estimate(row, f, ctx)
     elif p.navigation:
         if not measurement.simulate(row.truth, noise, p.observer, p.range_sigma, p.los_sigma, ws.z):
             return False

@@ -1,8 +1,7 @@
-"""The README's result tables, printed as Markdown from the data files in this folder.
+"""The result tables of the docs' results pages (docs/results/), printed as Markdown from the data
+files in this folder.
 
-    python docs/figures/tables.py [fuel|presets|montecarlo|compare|sweeps|chi|strategies|rti|rti_split|learned|gateway|
-                                   gateway_tradeoff|bicircular|bicircular_tradeoff|floor|floquet|
-                                   floquet_centre|learned_floor]
+    python docs/figures/tables.py [NAME ...]      # every table of TABLES when none is named
     python docs/figures/tables.py fuel:fuel_paper_biased.json    # a table of another data file
 
 Each table is a view of one data file written by a command of ``make.sh``; nothing here measures.
@@ -72,24 +71,33 @@ def presets():
         print(f"| {e} | " + " | ".join(cells) + " |")
 
 
+MONTECARLO = (("montecarlo_L2Halo_summary.json", "default (1 km, 1 cm/s insertion error)", "RTI"),
+              ("montecarlo_L2Halo_far_summary.json", "poor (30 km, 0.1 m/s)", "RTI"),
+              ("montecarlo_L2Halo_far_gn_summary.json", "poor", "full Gauss-Newton"),
+              ("montecarlo_L2Halo_far_split_summary.json", "poor", "split RTI"))  # fmt: skip
+
+
 def montecarlo():
-    for name in ("montecarlo_L2Halo_summary.json", "montecarlo_L2Halo_far_summary.json",
-                 "montecarlo_L2Halo_far_gn_summary.json",
-                 "montecarlo_L2Halo_far_split_summary.json"):  # fmt: skip
+    """The Monte Carlo campaigns on L2Halo-v0 (montecarlo_L2Halo*_summary.json): one row per
+    campaign, the solve times the median run's median and 99th percentile and the largest."""
+    print("| start | solver | runs in the tube | of those starting inside / beyond 80% of the tube "
+          "| total dV median / p95 (m/s) | convergence median / p90 / largest (days) | never "
+          "converged | solve median / p99 / largest (ms) | wall (s) |")  # fmt: skip
+    print("|---" * 9 + "|")
+    for name, start, solver in MONTECARLO:
         if not (HERE / name).exists():
             continue
         s = _load(name)
-        print(
-            f"{name}: runs {s['runs']}, in tube {100 * s['success_rate']:.1f}%, inside 80%: "
-            f"{s['runs_starting_inside']} runs {100 * s['success_rate_starting_inside']:.1f}%, "
-            f"beyond: {s.get('runs_starting_beyond', 0)} runs "
-            f"{100 * (s.get('success_rate_starting_beyond') or math.nan):.1f}%, dV median/p95 "
-            f"{s['dv_total_mps_median']:.2f}/{s['dv_total_mps_p95']:.2f}, convergence median/p90"
-            f"/max {s['convergence_days_median']:.2f}/{s['convergence_days_p90']:.2f}/"
-            f"{s['convergence_days_max']:.2f} days, converged {s['converged_runs']}, never "
-            f"{s['never_converged_runs']}, solve median/p99/max {s['solve_ms_median']:.2f}/"
-            f"{s['solve_ms_p99']:.2f}/{s['solve_ms_max']:.1f} ms, wall {s['wall_s']:.0f} s"
-        )
+        inside = round(s["runs_starting_inside"] * s["success_rate_starting_inside"])
+        n_beyond = s.get("runs_starting_beyond", 0)
+        beyond = round(n_beyond * (s.get("success_rate_starting_beyond") or 0.0))
+        print(f"| {start} | {solver} | {round(s['runs'] * s['success_rate'])} of {s['runs']} | "
+              f"{inside} of {s['runs_starting_inside']} / {beyond} of {n_beyond} | "
+              f"{s['dv_total_mps_median']:.2f} / {s['dv_total_mps_p95']:.2f} | "
+              f"{s['convergence_days_median']:.2f} / {s['convergence_days_p90']:.1f} / "
+              f"{s['convergence_days_max']:.1f} | {s['never_converged_runs']} | "
+              f"{s['solve_ms_median']:.2f} / {s['solve_ms_p99']:.2f} / {s['solve_ms_max']:.1f} | "
+              f"{s['wall_s']:.0f} |")  # fmt: skip
 
 
 def compare():
@@ -110,21 +118,123 @@ def compare():
         print(f"| {path.stem[8:]} | " + " | ".join(cells) + f" | {ratio:.2f} |")
 
 
+SWEEP_ENVS = ("L1Lyapunov", "L2Lyapunov", "L1Halo", "L2Halo", "L1NRHO", "L2NRHO")
+
+
 def sweeps():
-    for path in sorted(HERE.glob("sweep_*.csv")):
-        rows = [r for r in csv.DictReader(path.open()) if r["success"] == "True"]
-        best = min(rows, key=lambda r: float(r["dv_per_impulse_mps"]))
-        t = [float(r["solve_ms_mean"]) for r in rows]
+    """The horizon sweeps (sweep_*.csv): per family the least and largest dV per impulse over
+    the (Np, Nc) pairs that stayed in the tube, the mean over Np by Nc (the largest in bold),
+    the range of the mean solve time, and a least-squares plane of solve time in Np and Nc (its
+    slopes and R^2)."""
+    print("| family | pairs in the tube | least dV per impulse (Np, Nc) | largest (Np, Nc) | mean dV "
+          "per impulse by Nc = 1 / 2 / ... (mm/s) | solve ms, range | ms per unit of Np / Nc "
+          "(least squares, R^2) |")  # fmt: skip
+    print("|---" * 7 + "|")
+    for e in SWEEP_ENVS:
+        path = HERE / f"sweep_{e}.csv"
+        if not path.exists():
+            continue
+        with path.open() as f:
+            every = list(csv.DictReader(f))
+        rows = [r for r in every if r["success"] == "True"]
+
+        def dv(r):
+            return 1000.0 * float(r["dv_per_impulse_mps"])
+
+        lo, hi = min(rows, key=dv), max(rows, key=dv)
         by_nc = {}
         for r in rows:
-            by_nc.setdefault(int(r["nc"]), []).append(float(r["dv_per_impulse_mps"]))
-        best_nc = min(by_nc, key=lambda k: min(by_nc[k]))
-        fails = sum(1 for r in csv.DictReader(path.open()) if r["success"] != "True")
-        print(
-            f"{path.stem}: least dV/impulse {float(best['dv_per_impulse_mps']):.4f} m/s at "
-            f"Np {best['np']}, Nc {best['nc']}; best Nc {best_nc}; solve {min(t):.2f}-{max(t):.2f}"
-            f" ms; {fails} pairs leave the tube"
+            by_nc.setdefault(int(r["nc"]), []).append(dv(r))
+        means = {k: sum(v) / len(v) for k, v in sorted(by_nc.items())}
+        peak = max(means, key=means.get)
+        cells = " / ".join(f"**{m:.1f}**" if k == peak else f"{m:.1f}" for k, m in means.items())
+        t = [float(r["solve_ms_mean"]) for r in rows]
+        slope_np, slope_nc, r2 = _plane([int(r["np"]) for r in rows],
+                                        [int(r["nc"]) for r in rows], t)  # fmt: skip
+        print(f"| {e} | {len(rows)} of {len(every)} | {dv(lo):.1f} ({lo['np']}, {lo['nc']}) | "
+              f"{dv(hi):.1f} ({hi['np']}, {hi['nc']}) | {cells} | {min(t):.2f}-{max(t):.2f} | "
+              f"{slope_np:.2f} / {slope_nc:.2f} ({r2:.2f}) |")  # fmt: skip
+
+
+def _plane(x, y, z):
+    """The least-squares plane z = a + b x + c y: (b, c, R^2)."""
+    import numpy as np
+
+    a = np.column_stack([np.ones(len(x)), x, y])
+    z = np.asarray(z, dtype=float)
+    coef, *_ = np.linalg.lstsq(a, z, rcond=None)
+    r2 = 1.0 - float(np.sum((z - a @ coef) ** 2) / np.sum((z - z.mean()) ** 2))
+    return float(coef[1]), float(coef[2]), r2
+
+
+def families():
+    """The family models' held-out errors (lunar_gym/data/manifest.json, written by
+    ``lunar-gym families build``): every other member kept out of the fit, both bases."""
+    manifest = json.loads((HERE.parents[1] / "lunar_gym" / "data" / "manifest.json").read_text())
+    print("| family | members | chi range (km) | default basis (orders; pieces) | max / RMS km | "
+          "max mm/s | paper basis (N; pieces) | max / RMS km | max mm/s |")  # fmt: skip
+    print("|---" * 9 + "|")
+    for name, f in sorted(manifest["families"].items()):
+        cells = []
+        for basis in ("default", "paper"):
+            fit = f["fit"][basis]
+            if fit["basis"] == "tensor":
+                orders = "tensor K {}, M {}".format(*fit["orders"])
+            else:
+                orders = " ".join(f"N {o}" for o in fit["orders"])
+            cells.append(f"{orders}; {fit['pieces']} | {fit['max_position_km']:.3g} / "
+                         f"{fit['rms_position_km']:.3g} | {1000 * fit['max_velocity_mps']:.3g}")  # fmt: skip
+        lo, hi = f["chi_range_km"]
+        print(f"| `{name}` | {f['members']} | {lo:,.0f} - {hi:,.0f} | " + " | ".join(cells) + " |")
+
+
+def filter_model():
+    """The NMPC with the EKF on L2NRHO-v0 with the filter's two prediction models (RK4 substeps,
+    the default, or the truth's Dormand-Prince pair), 20 runs x 10 revolutions on the same seeds
+    (filter_model_L2NRHO_*_runs.csv): medians over the runs."""
+    import statistics
+
+    print("| filter model | runs in the tube | dV median (m/s) | mean distance median (km) | "
+          "estimate's position / velocity error RMS median (km, m/s) |")  # fmt: skip
+    print("|---|---|---|---|---|")
+    for model in ("rk4", "dopri"):
+        with (HERE / f"filter_model_L2NRHO_{model}_runs.csv").open() as f:
+            rows = list(csv.DictReader(f))
+
+        def med(key, rows=rows):
+            return statistics.median(float(r[key]) for r in rows)
+
+        ok = sum(r["success"] == "True" for r in rows)
+        print(f"| `{model}` | {ok}/{len(rows)} | {med('dv_total_mps'):.2f} | "
+              f"{med('distance_mean_km'):.2f} | {med('est_position_rms_km'):.2f}, "
+              f"{med('est_velocity_rms_mps'):.3f} |")  # fmt: skip
+
+
+def xac():
+    """x-axis-crossing control (the crossings fit, ``xac_fit``) against the NMPC's R curve on
+    L2NRHO-v0 under SRP (xac_L2NRHO_srp.json), 20 held-out seeds of 10 revolutions."""
+    d = _load("xac_L2NRHO_srp.json")
+    print("| policy | in the tube | dV per rev (m/s) | mean / max distance (km) |")
+    print("|---|---|---|---|")
+    for r in d["curves"]["fixed_chi"] + d["policies"]:
+        name = (
+            f"NMPC fixed_chi, R {r['r']:g}" if "r" in r else "x-axis-crossing control (`xac_fit`)"
         )
+        print(f"| {name} | {round(r['success_rate'] * r['episodes'])}/{r['episodes']} | "
+              f"{r['dv_per_rev_mps']:.3f} | {r['distance_mean_km']:.1f} / "
+              f"{r['distance_max_km']:.1f} |")  # fmt: skip
+
+
+def nav():
+    """The NMPC with the EKF in the loop, 10 revolutions of L2Halo-v0 (nav_L2Halo.json)."""
+    s = _load("nav_L2Halo.json")
+    print("| dV (m/s) | mean / max distance (km) | estimation error RMS: position (km), velocity "
+          "(m/s) | solve median / largest (ms) | chosen chi's drift (km) | in the tube |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
+    print(f"| {s['dv_total_mps']:.2f} | {s['distance_mean_km']:.1f} / {s['distance_max_km']:.1f} "
+          f"| {s['est_position_rms_km']:.2f}, {s['est_velocity_rms_mps']:.3f} | "
+          f"{s['solve_ms_median']:.2f} / {s['solve_ms_max']:.1f} | {s['chi_drift_km']:.0f} | "
+          f"{s['success']} |")  # fmt: skip
 
 
 def chi():
@@ -190,28 +300,27 @@ def rti_split():
 
 
 def learned():
+    """The learned comparators against the NMPC's R curve (tradeoff_*.json), 20 held-out
+    episodes per point: the curve's points, then each policy with its dV over the curve's at its
+    own mean distance (between the curve's points that kept every episode in the tube)."""
     for e in ("L2Halo", "L2NRHO", "L1Lyapunov"):
         p = HERE / f"tradeoff_{e}.json"
         if not p.exists():
             continue
         d = json.loads(p.read_text())
-        print(
-            f"\n{e}: NMPC fixed_chi curve "
-            + ", ".join(
-                f"R {c['r']:g}: {c['dv_per_rev_mps']:.3f} @ {c['distance_mean_km']:.1f} km"
-                for c in d["curves"]["fixed_chi"]
-            )
-        )
+        print(f"\n**{e}-v0**\n")
         print(
             "| policy | in the tube | dV per rev (m/s) | mean / max distance (km) | ratio to the "
             "NMPC curve | compute per action (ms) |"
         )
         print("|---|---|---|---|---|---|")
-        for r in d["policies"]:
+        rows = [{**c, "policy": f"NMPC fixed_chi, R {c['r']:g}"} for c in d["curves"]["fixed_chi"]]
+        for r in rows + d["policies"]:
+            ratio = r.get("ratio_to_fixed_chi", math.nan)
             print(
                 f"| {r['policy']} | {100 * r['success_rate']:.0f}% | {r['dv_per_rev_mps']:.3f} | "
                 f"{r['distance_mean_km']:.1f} / {r['distance_max_km']:.1f} | "
-                f"{r.get('ratio_to_fixed_chi', math.nan):.2f} | "
+                f"{'-' if 'r' in r or not math.isfinite(ratio) else f'{ratio:.2f}'} | "
                 f"{r['compute_ms_per_action']:.3f} |"
             )
 
@@ -385,28 +494,16 @@ def learned_floor():
                   f"{_ratio(r, 'ratio_to_floor_navigation')} |")  # fmt: skip
 
 
+#: The tables, in the order ``python docs/figures/tables.py`` prints them; the docs' results pages
+#: name them (``results-table`` in docs/conf.py).
+TABLES = ("families", "fuel", "presets", "montecarlo", "compare", "sweeps", "chi", "strategies",
+          "nav", "filter_model", "rti", "rti_split", "xac", "learned", "gateway",
+          "gateway_tradeoff", "bicircular", "bicircular_tradeoff", "floor", "floquet",
+          "floquet_centre", "learned_floor")  # fmt: skip
+
+
 if __name__ == "__main__":
-    which = sys.argv[1:] or [
-        "fuel",
-        "presets",
-        "montecarlo",
-        "compare",
-        "sweeps",
-        "chi",
-        "strategies",
-        "rti",
-        "rti_split",
-        "learned",
-        "gateway",
-        "gateway_tradeoff",
-        "bicircular",
-        "bicircular_tradeoff",
-        "floor",
-        "floquet",
-        "floquet_centre",
-        "learned_floor",
-    ]
-    for w in which:
+    for w in sys.argv[1:] or TABLES:
         print(f"\n## {w}\n")
         name, _, arg = w.partition(":")
         try:

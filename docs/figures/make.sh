@@ -1,7 +1,7 @@
 #!/bin/bash
 # The commands that made every figure and data file in docs/figures (run from the repository root,
 # with the package installed: pip install -e ".[rl]"). Each stage can run alone:
-#   docs/figures/make.sh families|fuel|montecarlo|sweeps|compare|nav|chi|presets|tradeoff|training|ship|learned|xac|gateway|gateway_srp_error|gateway_tradeoff|bicircular|bicircular_tradeoff|filter_model|gateway_operations|floor
+#   docs/figures/make.sh families|fuel|montecarlo|sweeps|compare|nav|chi|presets|tradeoff|training|ship|learned|xac|gateway|gateway_srp_error|gateway_tradeoff|bicircular|bicircular_tradeoff|filter_model|gateway_operations|floor|videos|docs
 # x-axis-crossing control as flown is `xac` since issue 29; the stages made before it with the
 # crossings fit (xac, gateway, gateway_srp_error, gateway_tradeoff, bicircular,
 # bicircular_tradeoff) name that one, `xac_fit`, which gives their bits.
@@ -303,6 +303,7 @@ if want gateway_operations; then
   # the 20-decision NMPC as a comparison row (20 seeds; the cut-off 4 h, inside its 7.8-h interval)
   "${O[@]}" baseline20 baseline --runs 20 --env-arg impulses_per_rev=20 \
     --env-arg 'tracking={"cutoff_hours": 4.0}'
+fi
 if want floor; then
   # the fuel floor of the seven family envs (docs/floor.md); Floquet-mode control's ways of holding
   # the centre on tuning seeds (2000-2019); then Floquet-mode control, its deadband swept, against
@@ -341,4 +342,27 @@ if want floor; then
     cp "$R/learned_floor_$e/tradeoff.json" "$F/tradeoff_floor_$e.json"
     cp "$R/learned_floor_$e/tradeoff.png" "$F/tradeoff_$e.png"
   done
+fi
+if want videos; then
+  # the env pages' animations (docs/conf.py embeds docs/figures/videos/ID.mp4 when it exists):
+  # each registered id flown by the NMPC for a few revolutions, rendered at the env's 10 frames a
+  # second (the video extra); the family envs by fixed_chi, 2 revolutions (40 decisions), the
+  # ephemeris and bicircular envs by the NMPC about their baseline (GatewayNRHO-v1, one decision a
+  # revolution, for 20 revolutions)
+  mkdir -p "$F/videos"
+  for id in $(python -c "from lunar_gym.envs import ENV_IDS; print(*ENV_IDS)"); do
+    c=fixed_chi revs=2
+    case $id in
+      */GatewayNRHO-v1) c=baseline revs=20 ;;
+      */GatewayNRHO-v*|*/BicircularNRHO-v*) c=baseline ;;
+    esac
+    lunar-gym simulate --env "$id" --controller $c --revs $revs --seed 0 \
+      --video "$F/videos/${id#*/}.mp4"
+  done
+fi
+if want docs; then
+  # the docs site with the tutorials run (LUNAR_GYM_DOCS_GALLERY=1: every example of examples/ but
+  # the PPO training; all: that one too); without it the tests' build shows their code unrun
+  LUNAR_GYM_DOCS_GALLERY=${LUNAR_GYM_DOCS_GALLERY:-1} \
+    python -m sphinx -W --keep-going -b html docs docs/_build/html
 fi

@@ -11,10 +11,14 @@ module, by autosummary from the packages).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import importlib.util
 import inspect
 import io
+import os
 import pkgutil
+import re
 import sys
 from pathlib import Path
 
@@ -48,17 +52,38 @@ extensions = [
     "sphinx.ext.viewcode",
     "myst_parser",
     "sphinxarg.ext",
+    "sphinx_gallery.gen_gallery",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
 templates_path = ["_templates"]
-exclude_patterns = ["_build"]
-html_theme = "alabaster"
-html_theme_options = {
-    "description": "Station-keeping on cislunar periodic-orbit families",
-    "page_width": "1180px",
+exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "auto_examples/*.zip"]
+html_theme = "furo"
+html_title = f"lunar_gym {release}"
+html_theme_options = {"navigation_with_keys": True}
+#: The env pages' animations (``make.sh videos``), copied into ``_static`` when there are any.
+VIDEOS = DOCS / "figures" / "videos"
+html_static_path = [str(VIDEOS.relative_to(DOCS))] if any(VIDEOS.glob("*.mp4")) else []
+
+# -- The tutorials: examples/ as a gallery (sphinx-gallery) -------------------------------------
+# The examples run, and their figures are embedded, only when LUNAR_GYM_DOCS_GALLERY asks for it
+# (1: every example but the training one; all: that one too, about two minutes of PPO); otherwise
+# the pages, their code and the notebooks are made without running anything, which keeps the
+# docs build of the tests (tests/test_docs.py) fast.
+GALLERY = os.environ.get("LUNAR_GYM_DOCS_GALLERY", "")
+sphinx_gallery_conf = {
+    "examples_dirs": str(ROOT / "examples"),
+    "gallery_dirs": "auto_examples",
+    "filename_pattern": r"/[^/]+\.py$" if GALLERY == "all" else r"/(?![0-9]*_?train_)[^/]+\.py$",
+    "plot_gallery": GALLERY in ("1", "all"),
+    "within_subsection_order": "FileNameSortKey",
+    "download_all_examples": False,
+    "remove_config_comments": True,
+    "abort_on_example_error": True,
+    "default_thumb_file": str(DOCS / "figures" / "family_L2_halo_south.png"),
+    "matplotlib_animations": False,
+    "show_memory": False,
 }
-html_sidebars = {"**": ["about.html", "navigation.html", "relations.html", "searchbox.html"]}
 
 # Every reference to an object of the project must resolve. References to other projects' objects
 # (numpy, gymnasium, casadi, ...) cannot, as the docs are built offline (no intersphinx
@@ -289,16 +314,109 @@ def env_page(env_id: str) -> tuple[str, bytes]:
         'vectorization_mode="vector_entry_point")``',
         "",
     ]
+    lines += animation(title)
     if env_id == MANUAL_ID:
         lines += [".. autoclass:: lunar_gym.envs.FamilyKeepingEnv", ""]
     else:
-        lines += [
-            "The manual (observation layout, rewards, termination, arguments) is "
-            ":class:`~lunar_gym.envs.FamilyKeepingEnv`'s docstring, on "
-            f":doc:`{page_name(MANUAL_ID)}`.",
-            "",
-        ]
+        lines += id_sections(env_id, title)
     return "\n".join(lines), picture.getvalue()
+
+
+def animation(title: str) -> list[str]:
+    """The page's animation: ``docs/figures/videos/<title>.mp4`` (``make.sh videos``: the NMPC
+    flying the env, rendered by ``render_mode="rgb_array"``) as an HTML video, when it exists;
+    the picture above stands in for it otherwise."""
+    if not (VIDEOS / f"{title}.mp4").is_file():
+        return []
+    return [
+        "Animation", "---------", "",
+        f"The env as ``render_mode=\"rgb_array\"`` draws it, flown by {VIDEO_CONTROLLER(title)} "
+        "(``docs/figures/make.sh videos``: ``lunar-gym simulate --video``).", "",
+        ".. raw:: html", "",
+        f'   <video controls loop muted playsinline style="width: 100%" '
+        f'src="../_static/{title}.mp4"></video>', "",
+    ]  # fmt: skip
+
+
+def VIDEO_CONTROLLER(title: str) -> str:  # noqa: N802  (read as a table)
+    """Who flies an env's animation (as ``make.sh videos`` chooses)."""
+    if title.startswith(("GatewayNRHO", "BicircularNRHO")):
+        return "the NMPC about the baseline (``baseline``)"
+    return "the paper's NMPC (``fixed_chi``) for two revolutions"
+
+
+def setting_docs() -> dict[str, tuple[str, str]]:
+    """Every env setting's (meaning, unit), from the parts' field declarations."""
+    import dataclasses
+
+    from lunar_gym.envs.settings import PARTS
+
+    return {
+        f.name: (f.metadata["doc"], f.metadata.get("unit", ""))
+        for part in PARTS
+        for f in dataclasses.fields(part)
+        if "doc" in f.metadata
+    }
+
+
+def short(value) -> str:
+    """A setting's value as a literal of at most 60 characters."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def version_history(title: str) -> list[str]:
+    """The manual's Version History items that concern ``title``: those naming it, and for a v0 id
+    the items of v0 (which every v0 id shares)."""
+    doc = inspect.getdoc(FamilyKeepingEnv)
+    section = doc.split("Version History\n---------------\n", 1)[1]
+    section = re.split(r"\n\S[^\n]*\n-{3,}\n", section, maxsplit=1)[0]  # up to the next header
+    items = [i.strip() for i in re.split(r"^\* ", section.strip(), flags=re.M) if i.strip()]
+    mine = [
+        f"* {i}"
+        for i in items
+        if f"``{title}``" in i or (title.endswith("-v0") and i.startswith("v0"))
+    ]
+    return [line for item in mine for line in item.splitlines()]
+
+
+def id_sections(env_id: str, title: str) -> list[str]:
+    """The sections of a registered id's page that are its own: its rewards' and episode end's
+    values, the arguments it is registered with and its version history; the rest is the
+    manual's."""
+    env = gym.make(env_id)
+    try:
+        flat = env.unwrapped.config.flat()
+    finally:
+        env.close()
+    to = "baseline's nearest point" if flat["reference"] == "baseline" else "family"
+    steps = flat["revolutions"] * flat["impulses_per_rev"]
+    manual = f":doc:`the manual <{page_name(MANUAL_ID)}>`"
+    docs = setting_docs()
+    lines = [
+        "Rewards", "-------", "",
+        f"As in {manual} (task ``{flat['task']}``), with ``reward_alive`` {flat['reward_alive']:g}, "
+        f"``distance_scale_km`` {flat['distance_scale_km']:g}, ``distance_cap`` "
+        f"{flat['distance_cap']:g}, ``dv_weight`` {flat['dv_weight']:g}, ``dv_scale_mps`` "
+        f"{flat['dv_scale_mps']:g} and ``termination_penalty`` {flat['termination_penalty']}; "
+        f"d is the true distance to the {to}.", "",
+        "Episode End", "-----------", "",
+        f"Terminated when the true distance to the {to} exceeds ``tube_radius_km`` = "
+        f"{flat['tube_radius_km']:g} km, on an impact, or when the family's range or the "
+        f"propagation ends ({manual}); truncated after ``revolutions`` x ``impulses_per_rev`` = "
+        f"{flat['revolutions']:g} x {flat['impulses_per_rev']:g} = {steps:g} steps.", "",
+        "Arguments", "---------", "",
+        f"``gymnasium.make(\"{env_id}\", ...)`` takes every setting of {manual}'s Arguments; the id "
+        f"is ``{MANUAL_ID}`` with these:", "",
+        ".. list-table::", "   :header-rows: 1", "   :widths: 24 30 46", "",
+        "   * - setting", "     - value", "     - meaning",
+    ]  # fmt: skip
+    for name, value in gym.spec(env_id).kwargs.items():
+        meaning, unit = docs.get(name, ("", ""))
+        lines += [f"   * - ``{name}``", f"     - ``{short(value)}``" + (f" {unit}" if unit else ""),
+                  f"     - {rst_text(meaning) if '``' not in meaning else meaning}"]  # fmt: skip
+    lines += ["", "Version History", "---------------", "", *version_history(title), ""]
+    return lines
 
 
 def rst_text(text: str) -> str:
@@ -366,6 +484,43 @@ class SettingsTable(Directive):
         return node.children
 
 
+def results_tables():
+    """``docs/figures/tables.py`` as a module (it is a script, not a package's module)."""
+    spec = importlib.util.spec_from_file_location("results_tables", DOCS / "figures" / "tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class ResultsTable(Directive):
+    """````{results-table} NAME[:FILE]````: what ``python docs/figures/tables.py NAME[:FILE]``
+    prints (Markdown tables and lines made from the data files of ``docs/figures/``), parsed in
+    place, so that a results page's tables are its data's at every build. Only in MyST pages
+    (the printed text is Markdown); a name not in ``TABLES`` or a missing data file fails the
+    build."""
+
+    required_arguments = 1
+
+    def run(self):
+        tables = results_tables()
+        name, _, file = self.arguments[0].partition(":")
+        if name not in tables.TABLES:
+            raise self.error(f"results-table: no table {name!r}; tables.py has {tables.TABLES}")
+        if not type(self.state).__module__.startswith("myst_parser"):
+            raise self.error("results-table: only in MyST (Markdown) pages")
+        printed = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(printed):
+                getattr(tables, name)(*([file] if file else []))
+        except FileNotFoundError as exc:
+            raise self.error(f"results-table {self.arguments[0]}: no data {exc.filename}") from None
+        node = nodes.container(classes=["results-table"])
+        self.state.nested_parse(
+            StringList(printed.getvalue().splitlines()), self.content_offset, node
+        )
+        return [node]
+
+
 def setup(app):
     app.connect("builder-inited", write_env_pages)
     app.connect("missing-reference", resolve_reexport)
@@ -373,4 +528,5 @@ def setup(app):
     app.connect("autodoc-process-docstring", third_party_docstrings)
     app.add_directive("observation-table", ObservationTable)
     app.add_directive("settings-table", SettingsTable)
+    app.add_directive("results-table", ResultsTable)
     return {"parallel_read_safe": True}

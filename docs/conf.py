@@ -330,7 +330,7 @@ def animation(title: str) -> list[str]:
         return []
     return [
         "Animation", "---------", "",
-        f"The env as ``render_mode=\"rgb_array\"`` draws it, flown by {VIDEO_CONTROLLER(title)} "
+        f"The env as ``render_mode=\"rgb_array\"`` draws it, flown by {video_controller(title)} "
         "(``docs/figures/make.sh videos``: ``lunar-gym simulate --video``).", "",
         ".. raw:: html", "",
         f'   <video controls loop muted playsinline style="width: 100%" '
@@ -338,10 +338,10 @@ def animation(title: str) -> list[str]:
     ]  # fmt: skip
 
 
-def VIDEO_CONTROLLER(title: str) -> str:  # noqa: N802  (read as a table)
+def video_controller(title: str) -> str:
     """Who flies an env's animation (as ``make.sh videos`` chooses)."""
     if title.startswith(("GatewayNRHO", "BicircularNRHO")):
-        return "the NMPC about the baseline (``baseline``)"
+        return "the NMPC about the baseline (``baseline``) for two revolutions"
     return "the paper's NMPC (``fixed_chi``) for two revolutions"
 
 

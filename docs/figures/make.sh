@@ -347,13 +347,14 @@ if want videos; then
   # the env pages' animations (docs/conf.py embeds docs/figures/videos/ID.mp4 when it exists):
   # each registered id flown by the NMPC for a few revolutions, rendered at the env's 10 frames a
   # second (the video extra); the family envs by fixed_chi, 2 revolutions (40 decisions), the
-  # ephemeris and bicircular envs by the NMPC about their baseline (GatewayNRHO-v1, one decision a
-  # revolution, for 20 revolutions)
+  # ephemeris and bicircular envs by the NMPC about their baseline. Not GatewayNRHO-v1: with one
+  # decision a revolution its frames join apolune states by straight lines, which draws nothing
+  # of the orbit (its page keeps the picture)
   mkdir -p "$F/videos"
   for id in $(python -c "from lunar_gym.envs import ENV_IDS; print(*ENV_IDS)"); do
     c=fixed_chi revs=2
     case $id in
-      */GatewayNRHO-v1) c=baseline revs=20 ;;
+      */GatewayNRHO-v1) continue ;;
       */GatewayNRHO-v*|*/BicircularNRHO-v*) c=baseline ;;
     esac
     lunar-gym simulate --env "$id" --controller $c --revs $revs --seed 0 \

@@ -40,7 +40,7 @@ print(f"family tracking spends {ratio:.2f} of the conventional tracker's dV")
 fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
 for strategy, r in runs.items():
     a.plot(r.time_days, r.distance_km, label=strategy)
-    b.plot(r.time_days[1:], np.cumsum(r.dv_mps), label=strategy)
+    b.plot(r.time_days[:-1], np.cumsum(r.dv_mps), label=strategy)  # impulses open the steps
 a.set(xlabel="time (days)", ylabel="distance to the family (km)")
 b.set(xlabel="time (days)", ylabel="total dV (m/s)")
 b.legend()

@@ -35,5 +35,7 @@ for nc in sorted({r["nc"] for r in rows}):
     pts = [(r["np"], 1000 * r["dv_per_impulse_mps"]) for r in rows if r["nc"] == nc]
     ax.plot(*zip(*pts, strict=True), "o-", label=f"Nc {nc}")
 ax.set(xlabel="Np", ylabel="dV per impulse (mm/s)", title="L2 halo, 5 revolutions")
+ax.set_xticks(sorted({r["np"] for r in rows}))
 ax.legend()
+fig.tight_layout()
 plt.show()

@@ -39,7 +39,7 @@ fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
 for name, rs in runs.items():
     r = rs[0]
     a.plot(r.time_days, r.distance_km, "o-", label=name)
-    b.step(r.time_days[1:], 1000 * np.cumsum(r.dv_mps), where="post", label=name)
+    b.step(r.time_days[:-1], 1000 * np.cumsum(r.dv_mps), where="post", label=name)
 a.set(xlabel="time (days)", ylabel="distance to the baseline (km)")
 b.set(xlabel="time (days)", ylabel="total dV (mm/s)")
 b.legend()

@@ -4,8 +4,10 @@ Train PPO and compare it with the NMPC
 
 Train a PPO agent (Stable-Baselines3, the ``rl`` extra) on ``L2Halo-v0`` for about a minute and a
 half, then fly it and the NMPC on the same ten held-out seeds (training evaluates on seeds from
-1,000,000). A minute and a half is far from the shipped policies' ten to fifteen minutes
-(``--policy pretrained``), so expect it to spend more and fly farther than they do.
+1,000,000), beside the policy shipped for the env (``pretrained``, trained for ten minutes).
+In the run this page shows, PPO kept every held-out episode in the tube within a minute; its saving over the
+NMPC's dV is mostly that of flying farther from the family (the docs' learned-comparators page
+places both against the NMPC's curve of dV against distance).
 
 The docs build runs this one only with ``LUNAR_GYM_DOCS_GALLERY=all``.
 """
@@ -47,13 +49,13 @@ import csv  # noqa: E402
 
 with (out / "evaluations.csv").open() as f:
     ev = list(csv.DictReader(f))
-steps = [int(r["steps"]) for r in ev]
+steps = [int(r["steps"]) / 1000 for r in ev]
 fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
 a.plot(steps, [100 * float(r["success_rate"]) for r in ev], "o-")
-a.set(xlabel="env steps", ylabel="held-out episodes in the tube (%)")
+a.set(xlabel="env steps (thousands)", ylabel="held-out episodes in the tube (%)")
 b.plot(steps, [float(r["dv_per_rev_mps"]) for r in ev], "o-", label="PPO")
 b.axhline(rows[1]["dv_per_rev_mps"], color="grey", ls="--", label="NMPC fixed_chi")
-b.set(xlabel="env steps", ylabel="dV per revolution (m/s)")
+b.set(xlabel="env steps (thousands)", ylabel="dV per revolution (m/s)")
 b.legend()
 fig.tight_layout()
 plt.show()

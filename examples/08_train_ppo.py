@@ -4,10 +4,10 @@ Train PPO and compare it with the NMPC
 
 Train a PPO agent (Stable-Baselines3, the ``rl`` extra) on ``L2Halo-v0`` for about a minute and a
 half, then fly it and the NMPC on the same ten held-out seeds (training evaluates on seeds from
-1,000,000), beside the policy shipped for the env (``pretrained``, trained for ten minutes).
-In the run this page shows, PPO kept every held-out episode in the tube within a minute; its saving over the
-NMPC's dV is mostly that of flying farther from the family (the docs' learned-comparators page
-places both against the NMPC's curve of dV against distance).
+1,000,000), beside the policy shipped for the env (``pretrained``, trained for ten minutes). In
+the run this page shows, PPO kept every held-out episode in the tube within a minute; its saving
+over the NMPC's dV is mostly that of flying farther from the family (the docs' learned-comparators
+page places both against the NMPC's curve of dV against distance).
 
 The docs build runs this one only with ``LUNAR_GYM_DOCS_GALLERY=all``.
 """

@@ -298,6 +298,14 @@ class Simulator:
         self._gens = self._gens_src = None  # the typed list of the generators (_generators)
         self._draws = np.zeros(n, dtype=RESET_DRAWS)  # a reset's draws (its first rows)
         self._draws_plain = False  # whether all its rows ask for the drawn start (no options)
+        # the last of a start's draws made in Python: with the EKF the estimate error and the
+        # first noise; with the OD model its first error, with ground tracking the prior's
+        cfg = self.config
+        self._coast = cfg.od_intervals  # a start's orbit-determination arc, in intervals
+        od = cfg.od_errors or cfg.tracking is not None
+        col = _DRAW_COLUMNS
+        self._draws_last = (col["chi"] if cfg.navigation
+                            else col["noise"] if od else col["estimate_error"])  # fmt: skip
         # the episode record of a disturbance whose start draws nothing (None if it draws)
         self._episode_record = (
             None if any(c.draws_at_start for c in self.disturbance.components)
@@ -431,7 +439,6 @@ class Simulator:
         they are made here, the disturbance's own draws between the dispersion and the estimate
         error.
         """
-        cfg = self.config
         draws, flat, starts = self._draws[: rows.size], self._draws_flat, self._draws_start
         if options or not self._draws_plain:  # (else every held row has the drawn start already)
             target = draws if options else self._draws
@@ -439,11 +446,7 @@ class Simulator:
                 target[key] = values
             self._draws_plain = not options
         col = _DRAW_COLUMNS
-        disp, est_end = col["dispersion"], col["estimate_error"]
-        # with the EKF the estimate error and the first noise; with the OD model its first error,
-        # with ground tracking the prior's
-        od = cfg.od_errors or cfg.tracking is not None
-        last = col["chi"] if cfg.navigation else (col["noise"] if od else est_end)
+        disp, est_end, last = col["dispersion"], col["estimate_error"], self._draws_last
         if self._episode_record is not None:
             return draws, last - disp
         for r, i in enumerate(rows.tolist()):
@@ -459,8 +462,7 @@ class Simulator:
         """Step ``tasks[:n_step]`` and start episodes in ``tasks[n_step:]`` (their draws by
         :meth:`_reset_draws`), in one kernel call."""
         draws, n_normals = self._reset_draws(tasks[n_step:], rngs, options)
-        batch = kernels.Batch(tasks=tasks, n_step=n_step, draws=draws, n_normals=n_normals,
-                              coast=self.config.od_intervals)  # fmt: skip
+        batch = kernels.Batch(tasks, n_step, draws, n_normals, self._coast)
         failed = self._run(batch, rngs)
         if failed >= 0:
             raise FloatingPointError(f"the filter's first update failed in row {failed}")

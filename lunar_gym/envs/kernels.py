@@ -208,6 +208,15 @@ def _tracked_estimate(row, f, ctx):
     row.nees = linalg.nees(e, cov, 6, ws.L, ws.y)
 
 
+@numba.njit(cache=True)
+def _start_tracking(f, truth, draws, ctx):
+    """The ground-tracking filter of a new episode (its prior about the truth, from the draws'
+    estimate error); a function of its own for the reason :func:`_tracked_estimate` is."""
+    p = ctx.p
+    groundtrack.start_filter(f, truth, 0.0, ctx.world.models_ephemeris, p.mu, p.eph_offset,
+                             ctx.world.tracking[0].prior, draws.estimate_error)  # fmt: skip
+
+
 @numba.njit(cache=True, inline="always")
 def _filter(row, f, noise, od, mode, h, ctx):
     """Measurement, filter call (``mode``, steps of ``h``), NEES and the estimate's family point of
@@ -590,8 +599,7 @@ def _reset_row(draws, row, cnt, f, K, ctx):
         for k in range(6):
             est[k] = truth[k] + p.sqrt_p0 * draws.estimate_error[k]
     if p.tracking:
-        groundtrack.start_filter(f, truth, 0.0, ctx.world.models_ephemeris, p.mu, p.eph_offset,
-                                 ctx.world.tracking[0].prior, draws.estimate_error)  # fmt: skip
+        _start_tracking(f, truth, draws, ctx)
     row.maneuvers = row.perilune_offset = row.tracked = 0.0
     row.nis = 0.0
     row.nees = 0.0

@@ -192,6 +192,31 @@ def _project_truth(row, ctx):
     row.distance = math.sqrt(dr * dr + (vw * dv) * (vw * dv))
 
 
+@numba.njit(cache=True)
+def _tracked_estimate(row, f, ctx):
+    """The ground-tracking filter's estimate of one row, in the rotating frame, and its NEES.
+
+    Not inlined into :func:`_filter`: compiled there, this call made every filter step of the
+    envs without tracking about 25 us slower (measured: 76 against 50 us a step on L2Halo-v0).
+    """
+    p, ws = ctx.p, ctx.ws
+    est, cov = row.est, row.cov
+    groundtrack.rotating_estimate(f, ctx.world.models_ephemeris, p.mu, p.eph_offset, est, cov)
+    e = ws.e
+    for k in range(6):
+        e[k] = est[k] - row.truth[k]
+    row.nees = linalg.nees(e, cov, 6, ws.L, ws.y)
+
+
+@numba.njit(cache=True)
+def _start_tracking(f, truth, draws, ctx):
+    """The ground-tracking filter of a new episode (its prior about the truth, from the draws'
+    estimate error); a function of its own for the reason :func:`_tracked_estimate` is."""
+    p = ctx.p
+    groundtrack.start_filter(f, truth, 0.0, ctx.world.models_ephemeris, p.mu, p.eph_offset,
+                             ctx.world.tracking[0].prior, draws.estimate_error)  # fmt: skip
+
+
 @numba.njit(cache=True, inline="always")
 def _filter(row, f, noise, od, mode, h, ctx):
     """Measurement, filter call (``mode``, steps of ``h``), NEES and the estimate's family point of
@@ -204,12 +229,8 @@ def _filter(row, f, noise, od, mode, h, ctx):
     p, ws = ctx.p, ctx.ws
     est, cov = row.est, row.cov
     n = est.shape[0]
-    if p.tracking:  # the ground-tracking filter's estimate, in the rotating frame
-        groundtrack.rotating_estimate(f, ctx.world.models_ephemeris, p.mu, p.eph_offset, est, cov)
-        e = ws.e
-        for k in range(6):
-            e[k] = est[k] - row.truth[k]
-        row.nees = linalg.nees(e, cov, 6, ws.L, ws.y)
+    if p.tracking:
+        _tracked_estimate(row, f, ctx)
     elif p.navigation:
         if not measurement.simulate(row.truth, noise, p.observer, p.range_sigma, p.los_sigma, ws.z):
             return False
@@ -578,8 +599,7 @@ def _reset_row(draws, row, cnt, f, K, ctx):
         for k in range(6):
             est[k] = truth[k] + p.sqrt_p0 * draws.estimate_error[k]
     if p.tracking:
-        groundtrack.start_filter(f, truth, 0.0, ctx.world.models_ephemeris, p.mu, p.eph_offset,
-                                 ctx.world.tracking[0].prior, draws.estimate_error)  # fmt: skip
+        _start_tracking(f, truth, draws, ctx)
     row.maneuvers = row.perilune_offset = row.tracked = 0.0
     row.nis = 0.0
     row.nees = 0.0

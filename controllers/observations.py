@@ -15,8 +15,8 @@ Floquet coordinates (:class:`FloquetCoordinates`, :data:`FLOQUET_ENTRIES`)
     revolution. They are appended after the env's entries, so every entry of the env keeps its
     slice (:func:`learner_layout` names them all). They are computed in Python per step, not in
     the env's kernel: the table (64 members x 129 phases of 6 x 6 forms) would have to enter the
-    kernel's constants and every env would pay for it; the per-step cost is measured in
-    ``docs/learned.md``.
+    kernel's constants and every env would pay for it; computed here, only a learner that sees
+    them pays for them.
 Memory (:class:`StackedPolicy`, Gymnasium's ``FrameStackObservation`` in training)
     The learner's input is its last ``frames`` observations, oldest first, the first one repeated
     at an episode's start (Gymnasium's ``padding_type="reset"``), flattened (what
@@ -176,7 +176,11 @@ class StackedPolicy:
         rows = x[None] if single else x
         n = rows.shape[0]
         fresh = np.zeros(n, dtype=bool)
-        if self._stack is None or self._stack.shape[0] != n or self._stack.shape[2] != rows.shape[1]:
+        if (
+            self._stack is None
+            or self._stack.shape[0] != n
+            or self._stack.shape[2] != rows.shape[1]
+        ):
             self._stack = np.empty((n, self.frames, rows.shape[1]), dtype=np.float32)
             fresh[:] = True
         if episode_start is not None:

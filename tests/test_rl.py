@@ -156,7 +156,9 @@ def test_the_floquet_entries_are_floquet_controls_coordinates():
     control = make_policy("floquet,centre_fraction=100", env)  # no separate centre impulse
     features = FloquetCoordinates(env)
     lay = learner_layout(u.observation_layout, True, True)
-    assert list(lay)[-len(FLOQUET_ENTRIES) - 1:] == [e[0] for e in FLOQUET_ENTRIES] + ["base_action"]
+    assert list(lay)[-len(FLOQUET_ENTRIES) - 1 :] == [e[0] for e in FLOQUET_ENTRIES] + [
+        "base_action"
+    ]
     assert lay["position"] == u.observation_layout["position"] and lay["base_action"].stop == 31
     obs, _ = env.reset(seed=2)
     for _ in range(6):

@@ -1,8 +1,8 @@
-"""The learned policies of issue 30 (docs/learned.md): what the runs were, and their tables.
+"""The learned policies of issue 30 (docs/results/learned.md): what the runs were, and their tables.
 
     python docs/figures/learned.py collect RUNS_DIR --out learned_runs.json   # make.sh learned_floquet
     python docs/figures/learned.py runs learned_runs.json --env L2Halo         # the runs' folders
-    python docs/figures/learned.py tables                                     # docs/learned.md's tables
+    python docs/figures/learned.py tables                                     # the results page's tables
 
 ``collect`` keeps, for every training run of the stage (its folder's ``run.json`` and
 ``evaluations.csv``), how it was trained and what it reached: the budget asked (minutes), the env

@@ -371,6 +371,15 @@ if want learned_floquet; then
     --with "$F/floquet_L2Halo.json" --out "$R/learned_floquet_L2Halo"
   cp "$R/learned_floquet_L2Halo/tradeoff.json" "$F/learned_floquet_L2Halo.json"
   cp "$R/learned_floquet_L2Halo/tradeoff.png" "$F/learned_floquet_L2Halo.png"
+  python -c "import json, sys; d = json.load(open(sys.argv[1])); json.dump([r for r in
+d['policies'] if r['policy'] in ('floquet', 'pretrained:residual')], open(sys.argv[2], 'w'))" \
+    "$F/learned_floquet_L2Halo.json" "$R/learned_floquet_refs.json"
+  lunar-gym plot-training memoryless="$R/resfq_L2Halo_s0" memoryless="$R/resfq_L2Halo_s1" \
+    memoryless="$R/resfq_L2Halo_s2" "4 frames"="$R/resfs_L2Halo_s0" \
+    "4 frames"="$R/resfs_L2Halo_s1" "4 frames"="$R/resfs_L2Halo_s2" \
+    --reference "$R/learned_floquet_refs.json" \
+    --title "L2Halo-v0: residual PPO on Floquet-mode control, 10 minutes" \
+    --out "$F/training_floquet_L2Halo.png"
 fi
 if want videos; then
   # the env pages' animations (docs/conf.py embeds docs/figures/videos/ID.mp4 when it exists):

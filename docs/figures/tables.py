@@ -496,10 +496,39 @@ def learned_floor():
 
 #: The tables, in the order ``python docs/figures/tables.py`` prints them; the docs' results pages
 #: name them (``results-table`` in docs/conf.py).
+def _learned():
+    """docs/figures/learned.py, the tables of issue 30's runs (loaded from this folder)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("learned_tables", HERE / "learned.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def learned_floquet_runs():
+    """Residual PPO on Floquet-mode control, each training run on the held-out seeds."""
+    m = _learned()
+    m.training_table(_load("learned_runs.json"), m._evaluations())
+
+
+def learned_floquet_references():
+    """Floquet-mode control and the shipped policies on the same seeds."""
+    m = _learned()
+    m.references_table(m._evaluations())
+
+
+def learned_memory():
+    """Memory (4 frames) against none, the same env, seeds and budget."""
+    m = _learned()
+    m.memory_table(_load("learned_runs.json"), m._evaluations())
+
+
 TABLES = ("families", "fuel", "presets", "montecarlo", "compare", "sweeps", "chi", "strategies",
           "nav", "filter_model", "rti", "rti_split", "xac", "learned", "gateway",
           "gateway_tradeoff", "bicircular", "bicircular_tradeoff", "floor", "floquet",
-          "floquet_centre", "learned_floor")  # fmt: skip
+          "floquet_centre", "learned_floor", "learned_floquet_runs",
+          "learned_floquet_references", "learned_memory")  # fmt: skip
 
 
 if __name__ == "__main__":

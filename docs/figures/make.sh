@@ -1,7 +1,7 @@
 #!/bin/bash
 # The commands that made every figure and data file in docs/figures (run from the repository root,
 # with the package installed: pip install -e ".[rl]"). Each stage can run alone:
-#   docs/figures/make.sh families|fuel|montecarlo|sweeps|compare|nav|chi|presets|tradeoff|training|ship|learned|xac|gateway|gateway_srp_error|gateway_tradeoff|bicircular|bicircular_tradeoff|filter_model|gateway_operations|floor|videos|docs
+#   docs/figures/make.sh families|fuel|montecarlo|sweeps|compare|nav|chi|presets|tradeoff|training|ship|learned|xac|gateway|gateway_srp_error|gateway_tradeoff|bicircular|bicircular_tradeoff|filter_model|gateway_operations|floor|learned_floquet|videos|docs
 # x-axis-crossing control as flown is `xac` since issue 29; the stages made before it with the
 # crossings fit (xac, gateway, gateway_srp_error, gateway_tradeoff, bicircular,
 # bicircular_tradeoff) name that one, `xac_fit`, which gives their bits.
@@ -342,6 +342,44 @@ if want floor; then
     cp "$R/learned_floor_$e/tradeoff.json" "$F/tradeoff_floor_$e.json"
     cp "$R/learned_floor_$e/tradeoff.png" "$F/tradeoff_$e.png"
   done
+fi
+if want learned_floquet; then
+  # issue 30, as far as it ran: residual PPO on Floquet-mode control (its default deadband,
+  # 0.04 m/s), the learner seeing the deviation's Floquet coordinates (--floquet-observation),
+  # memoryless and with its last 4 observations (--frames 4), on L2Halo-v0, 10 minutes x seeds
+  # 0-2 each; the two runs of a seed side by side (both cores, the same load for both: the
+  # budgets are wall clock, the steps reached are in learned_runs.json). The reward weighs fuel
+  # against distance near the slope of Floquet-mode control's curve (distance_scale_km=50,
+  # dv_scale_mps=0.1). Then every run's best network on the held-out seeds 1000-1019 against the
+  # NMPC's and Floquet-mode control's curves of the floor stage (floquet_L2Halo.json: the same
+  # env and seeds) and the floor. Not run (docs/results/learned.md says so): the 30-minute
+  # budgets, L2NRHO-v0 and L1Lyapunov-v0, a residual without the coordinates.
+  RW=(--env-arg distance_scale_km=50 --env-arg dv_scale_mps=0.1)
+  FQ=(--residual floquet --floquet-observation)
+  P=()
+  for s in 0 1 2; do
+    lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s "${FQ[@]}" \
+      "${RW[@]}" --out "$R/resfq_L2Halo_s$s" &
+    lunar-gym train --algo ppo --env lunar_gym/L2Halo-v0 --minutes 10 --seed $s "${FQ[@]}" \
+      --frames 4 "${RW[@]}" --out "$R/resfs_L2Halo_s$s" &
+    wait
+    P+=(--policy "$R/resfq_L2Halo_s$s/best.npz" --policy "$R/resfs_L2Halo_s$s/best.npz")
+  done
+  python docs/figures/learned.py collect "$R" --out "$F/learned_runs.json"
+  lunar-gym tradeoff --env lunar_gym/L2Halo-v0 --episodes 20 --seed 1000 --strategies "" \
+    --policy floquet --policy pretrained --policy pretrained:residual "${P[@]}" --floor \
+    --with "$F/floquet_L2Halo.json" --out "$R/learned_floquet_L2Halo"
+  cp "$R/learned_floquet_L2Halo/tradeoff.json" "$F/learned_floquet_L2Halo.json"
+  cp "$R/learned_floquet_L2Halo/tradeoff.png" "$F/learned_floquet_L2Halo.png"
+  python -c "import json, sys; d = json.load(open(sys.argv[1])); json.dump([r for r in
+d['policies'] if r['policy'] in ('floquet', 'pretrained:residual')], open(sys.argv[2], 'w'))" \
+    "$F/learned_floquet_L2Halo.json" "$R/learned_floquet_refs.json"
+  lunar-gym plot-training memoryless="$R/resfq_L2Halo_s0" memoryless="$R/resfq_L2Halo_s1" \
+    memoryless="$R/resfq_L2Halo_s2" "4 frames"="$R/resfs_L2Halo_s0" \
+    "4 frames"="$R/resfs_L2Halo_s1" "4 frames"="$R/resfs_L2Halo_s2" \
+    --reference "$R/learned_floquet_refs.json" \
+    --title "L2Halo-v0: residual PPO on Floquet-mode control, 10 minutes" \
+    --out "$F/training_floquet_L2Halo.png"
 fi
 if want videos; then
   # the env pages' animations (docs/conf.py embeds docs/figures/videos/ID.mp4 when it exists):

@@ -352,8 +352,9 @@ if want learned_floquet; then
   # against distance near the slope of Floquet-mode control's curve (distance_scale_km=50,
   # dv_scale_mps=0.1). Then every run's best network on the held-out seeds 1000-1019 against the
   # NMPC's and Floquet-mode control's curves of the floor stage (floquet_L2Halo.json: the same
-  # env and seeds) and the floor. Not run (docs/results/learned.md says so): the 30-minute
-  # budgets, L2NRHO-v0 and L1Lyapunov-v0, a residual without the coordinates.
+  # env and seeds) and the floor; the same for one memoryless run on L1Lyapunov-v0 and
+  # L2NRHO-v0. Not run (docs/results/learned.md says so): the 30-minute budgets, more seeds on
+  # those two envs, a residual without the coordinates.
   RW=(--env-arg distance_scale_km=50 --env-arg dv_scale_mps=0.1)
   FQ=(--residual floquet --floquet-observation)
   P=()
@@ -365,7 +366,25 @@ if want learned_floquet; then
     wait
     P+=(--policy "$R/resfq_L2Halo_s$s/best.npz" --policy "$R/resfs_L2Halo_s$s/best.npz")
   done
+  # the memoryless learner on L1Lyapunov-v0 (Floquet-mode control's default deadband) and
+  # L2NRHO-v0 (deadband 0.02, its one that keeps 20 of 20; the learned stage's filter, as the
+  # curves it is held against), 10 minutes, training seed 0, one after the other
+  lunar-gym train --algo ppo --env lunar_gym/L1Lyapunov-v0 --minutes 10 --seed 0 \
+    --residual floquet --floquet-observation "${RW[@]}" --out "$R/resfq_L1Lyapunov_s0"
+  lunar-gym train --algo ppo --env lunar_gym/L2NRHO-v0 --minutes 10 --seed 0 \
+    --residual floquet,deadband_mps=0.02 --floquet-observation "${RW[@]}" "${OLD_FILTER[@]}" \
+    --out "$R/resfq_L2NRHO_s0"
   python docs/figures/learned.py collect "$R" --out "$F/learned_runs.json"
+  lunar-gym tradeoff --env lunar_gym/L1Lyapunov-v0 --episodes 20 --seed 1000 --strategies "" \
+    --policy floquet --policy pretrained --policy pretrained:residual \
+    --policy "$R/resfq_L1Lyapunov_s0/best.npz" --floor --with "$F/floquet_L1Lyapunov.json" \
+    --out "$R/learned_floquet_L1Lyapunov"
+  lunar-gym tradeoff "${OLD_FILTER[@]}" --env lunar_gym/L2NRHO-v0 --episodes 20 --seed 1000 \
+    --strategies "" --policy "$R/resfq_L2NRHO_s0/best.npz" --floor \
+    --with "$F/tradeoff_floor_L2NRHO.json" --out "$R/learned_floquet_L2NRHO"
+  for e in L1Lyapunov L2NRHO; do
+    cp "$R/learned_floquet_$e/tradeoff.json" "$F/learned_floquet_$e.json"
+  done
   lunar-gym tradeoff --env lunar_gym/L2Halo-v0 --episodes 20 --seed 1000 --strategies "" \
     --policy floquet --policy pretrained --policy pretrained:residual "${P[@]}" --floor \
     --with "$F/floquet_L2Halo.json" --out "$R/learned_floquet_L2Halo"

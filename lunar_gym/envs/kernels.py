@@ -197,7 +197,7 @@ def _tracked_estimate(row, f, ctx):
     """The ground-tracking filter's estimate of one row, in the rotating frame, and its NEES.
 
     Not inlined into :func:`_filter`: compiled there, this call made every filter step of the
-    envs without tracking about 25 us slower (measured: 76 against 50 us a step on L2Halo-v0).
+    envs without tracking markedly slower (``benchmarks/env_step.py`` shows it).
     """
     p, ws = ctx.p, ctx.ws
     est, cov = row.est, row.cov

@@ -34,7 +34,7 @@ from lunar_gym.validation import check_choice
 
 __all__ = [
     "ALGOS", "POLICIES_DIR", "NetworkPolicy", "SB3Policy", "algo_class", "check_spaces",
-    "compose", "input_size", "normaliser_path", "observation_of", "read_network", "residual_of",
+    "compose", "env_inputs", "normaliser_path", "observation_of", "read_network", "residual_of",
     "shipped_file",
 ]  # fmt: skip
 
@@ -85,28 +85,28 @@ class NetworkPolicy:
         """Stateless."""
 
 
-def input_size(n_obs: int, residual, observation) -> int:
-    """A learner's input size for an env of ``n_obs`` observation entries: one frame is the
+def env_inputs(n_inputs: int, residual, observation, what: str) -> int:
+    """The env observation entries of a learner with ``n_inputs`` inputs: one frame is the
     observation, the Floquet entries (``observation["floquet"]``) and a residual's base action,
-    times ``observation["frames"]``."""
+    times ``observation["frames"]``; a ValueError naming ``what`` when the inputs do not split so.
+    """
     o = check_observation(observation)
-    one = n_obs + (FloquetCoordinates.size if o["floquet"] else 0) + (3 if residual else 0)
-    return o["frames"] * one
+    extra = (FloquetCoordinates.size if o["floquet"] else 0) + (3 if residual else 0)
+    if n_inputs % o["frames"] or n_inputs // o["frames"] <= extra:
+        raise ValueError(f"{what}: {n_inputs} inputs do not fit {o}")
+    return n_inputs // o["frames"] - extra
 
 
 def read_network(path, env) -> tuple[NetworkPolicy, dict | None]:
     """The network saved at ``path`` (.npz) as a policy of its inputs, and its residual settings
     (``{"base": spec, "scale": s}``; None for a policy of its own); a ValueError unless its
-    inputs are those it would see on ``env`` (:func:`input_size`). :func:`compose` makes the
+    inputs are those it would see on ``env`` (:func:`env_inputs`). :func:`compose` makes the
     policy of ``env``'s observation."""
     net = mlp.load(path)
     residual = net.metadata.get("residual")
-    observation = check_observation(net.metadata.get("observation"))
-    n_env = net.n_inputs // observation["frames"]
-    n_env -= (3 if residual else 0) + (FloquetCoordinates.size if observation["floquet"] else 0)
-    check_spaces(env, (n_env,), (net.n_outputs,), f"network {path}")
-    if input_size(n_env, residual, observation) != net.n_inputs:
-        raise ValueError(f"network {path}: {net.n_inputs} inputs do not fit {observation}")
+    what = f"network {path}"
+    n_env = env_inputs(net.n_inputs, residual, net.metadata.get("observation"), what)
+    check_spaces(env, (n_env,), (net.n_outputs,), what)
     return NetworkPolicy(net), residual
 
 
@@ -216,16 +216,18 @@ class SB3Policy:
         self.network = mlp.from_sb3(self.model, rms, clip if clip is not None else np.inf)
         self.residual = residual_of(path)
         self.observation = observation_of(path)
-        o = self.observation
-        n_obs = int(np.prod(self.model.observation_space.shape)) // o["frames"]
-        n_obs -= (3 if self.residual else 0) + (FloquetCoordinates.size if o["floquet"] else 0)
-        check_spaces(env, (n_obs,), self.model.action_space.shape, f"checkpoint {path}")
+        what = f"checkpoint {path}"
+        n_inputs = int(np.prod(self.model.observation_space.shape))
+        n_obs = env_inputs(n_inputs, self.residual, self.observation, what)
+        check_spaces(env, (n_obs,), self.model.action_space.shape, what)
         if self.residual and base is None:
             raise ValueError(
                 f"{path} is a correction of {self.residual['base']!r}: pass that policy as "
                 "base, or build both with controllers.specs.make_policy(path, env)"
             )
-        self._policy = compose(NetworkPolicy(self.network), env, self.residual, o, base)
+        self._policy = compose(
+            NetworkPolicy(self.network), env, self.residual, self.observation, base
+        )
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         return self._policy.predict(observation, state, episode_start, deterministic)
